@@ -135,3 +135,16 @@ def pitch_plausible(points_m: NDArray, pitch_m: float, tolerance_m: float, min_a
     distances = neighbour_distances(points_m, 4)
     agreeing = np.abs(distances - pitch_m) <= tolerance_m
     return agreeing.sum(axis=1) >= min_agreeing
+
+
+def nanmedian_rows(values: NDArray) -> NDArray:
+    """Median of each row ignoring NaN (NaN where a row has none); faster than np.nanmedian."""
+    if values.size == 0:
+        return np.full(len(values), np.nan)
+    finite = np.isfinite(values)
+    count = finite.sum(axis=1)
+    ordered = np.sort(np.where(finite, values, np.inf), axis=1)
+    rows = np.arange(len(values))
+    low = ordered[rows, np.maximum((count - 1) // 2, 0)]
+    high = ordered[rows, np.maximum(count // 2, 0)]
+    return np.where(count > 0, 0.5 * (low + high), np.nan)

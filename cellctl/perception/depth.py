@@ -1,0 +1,234 @@
+"""Depth of the front bar's surface at each image crossing, from the depth and amplitude images.
+
+front_depth: the bars' depth slope and which family lies in front; core_depth: the depth from a small
+disc of pixels on the crossing, mixed pixels left out; local_background and unmix_stray_light: the
+background seen through the mesh's holes and the lens's stray light it scatters onto the bars.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cellctl.formats import CameraModel
+from cellctl.perception.common import nanmedian_rows, pixels_to_rays
+
+AMPLITUDE_SHARE = 0.85  # core pixels darker than this share of the front bar's brightest are mixed
+# depth of a crossing from the disc's pixels: the mean of a few of them, (bar px - 1)^2 many (at least
+# LOWEST_K): the median ones where bars are MEDIAN_FROM_BAR_PX wide or more (their core holds unmixed
+# pixels, and an extreme value of n noisy ones reads one noise sigma off), the front-most ones on
+# thinner bars, where mixing pushes every pixel back by more than the noise
+LOWEST_PER_PX2 = 1.0
+MEDIAN_FROM_BAR_PX = 2.0
+# on bars STRIP_FROM_BAR_PX wide or more only the disc's pixels within STRIP_ACROSS bar widths of the
+# front bar's centre line: seen steeply the back bar, which faces the camera, fills much of the disc
+STRIP_ACROSS = 0.3
+STRIP_FROM_BAR_PX = 3.0
+LOWEST_K = 1
+AMPLITUDE_FLOOR = 0.6  # ... and that reference is at least this share of the disc's brightest
+# Stray light: a lens scatters a few per cent of the light it collects into a wide halo, so every bar
+# pixel also holds a share of the light of the background around it, which pulls its phase (depth)
+# towards the background's. extract_robust's stray_share is that share relative to the local
+# background's own phasor: a property of the lens, to be calibrated per camera (0: not corrected).
+UNAMBIGUOUS_RANGE_M = 6.0  # the camera's unambiguous range: c / 2 f (Helios: 25 MHz, 6 m)
+
+
+def front_depth(
+    depth_m: NDArray[np.float32],
+    centres: NDArray[np.float64],
+    directions: NDArray[np.float64],
+    pitch_px: NDArray[np.float64],
+    bar_px: NDArray[np.float64],
+    amplitude: NDArray | None = None,
+    focal_px: float = 570.0,
+    background: tuple[CameraModel, NDArray, NDArray | None] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """z of the front bar's surface at each crossing, and which family is in front.
+
+    Depth is read at the pixels nearest each bar's centre line, +-0.35 pitch either side. Its slope
+    along each bar (median of the slopes between samples symmetric about the crossing: robust to
+    mixed pixels and dropouts) gives the mesh's depth gradient in the image, which core_depth needs.
+    The front family is the one whose bars lie nearer at most crossings (a welded mesh has one front
+    layer), so one noisy crossing cannot flip it.
+    """
+    height, width = depth_m.shape
+    n = len(centres)
+    if n == 0:
+        return np.zeros(0), np.zeros(0, np.int64)
+    steps = np.arange(-1.0, 1.0001, 0.1)  # times 0.35 pitch (finer steps: the same slopes, 5 % slower)
+    t = steps[None, :] * (0.35 * pitch_px)[:, None]  # (N, T)
+    depths, slopes = [], []
+    half = len(steps) // 2
+    for family in range(2):
+        xy = centres[:, None, :] + t[:, :, None] * directions[:, None, family, :]
+        cols = np.clip(np.round(xy[..., 0]).astype(int), 0, width - 1)
+        rows = np.clip(np.round(xy[..., 1]).astype(int), 0, height - 1)
+        inside = (xy[..., 0] > -0.5) & (xy[..., 0] < width - 0.5) & (xy[..., 1] > -0.5)
+        inside &= xy[..., 1] < height - 0.5
+        z = np.where(inside, depth_m[rows, cols], np.nan)
+        depths.append(z)
+        pair_slopes = (z[:, -1:half:-1] - z[:, :half]) / (t[:, -1:half:-1] - t[:, :half])
+        enough = np.isfinite(pair_slopes).sum(axis=1) >= 4
+        slopes.append(np.where(enough, nanmedian_rows(pair_slopes), 0.0))
+    clear = np.abs(t) > (0.5 * bar_px + 1.5)[:, None]
+    median_a = nanmedian_rows(np.where(clear, depths[0], np.nan))
+    median_b = nanmedian_rows(np.where(clear, depths[1], np.nan))
+    comparable = np.isfinite(median_a) & np.isfinite(median_b)
+    votes_b = int(np.sum(median_b[comparable] < median_a[comparable]))
+    front_family = 1 if votes_b > comparable.sum() - votes_b else 0
+    front = np.full(n, front_family, np.int64)
+    # gradient g with g . a = slope_a and g . b = slope_b (a, b: the two bar directions, unit)
+    a_dir, b_dir = directions[:, 0], directions[:, 1]
+    s_a, s_b = np.nan_to_num(slopes[0]), np.nan_to_num(slopes[1])
+    determinant = a_dir[:, 0] * b_dir[:, 1] - a_dir[:, 1] * b_dir[:, 0]
+    safe = np.where(np.abs(determinant) > 0.2, determinant, np.inf)
+    gradient = np.column_stack(
+        [(s_a * b_dir[:, 1] - s_b * a_dir[:, 1]) / safe, (a_dir[:, 0] * s_b - b_dir[:, 0] * s_a) / safe]
+    )
+    # no surface seen by the camera is steeper than 60 deg: z tan(60 deg) / f per pixel
+    steepest = np.nan_to_num(nanmedian_rows(np.concatenate(depths, axis=1)), nan=1.0) * 1.8 / focal_px
+    scale = np.minimum(1.0, steepest / np.maximum(np.linalg.norm(gradient, axis=1), 1e-12))
+    gradient = gradient * scale[:, None]
+    front_dirs = directions[np.arange(n), front]
+    return core_depth(depth_m, centres, bar_px, gradient, amplitude, front_dirs, background), front
+
+
+def _phasors(z_m: NDArray, amplitude: NDArray, inv_cos: NDArray) -> NDArray[np.complex128]:
+    """Correlation phasors a exp(i 2 pi d / R) of pixels with depth z along the axis (d = z / cos, the ray's length)."""
+    return amplitude * np.exp(1j * (2.0 * np.pi / UNAMBIGUOUS_RANGE_M) * (z_m * inv_cos))
+
+
+def _inverse_cosines(cols: NDArray, rows: NDArray, camera: CameraModel) -> NDArray[np.float64]:
+    """1 / cos(angle to the optical axis) of the rays of integer pixels: a ray's length per unit z."""
+    rays = pixels_to_rays(np.column_stack([cols.ravel(), rows.ravel()]).astype(np.float64), camera)
+    return np.linalg.norm(rays, axis=1).reshape(cols.shape)
+
+
+def local_background(
+    depth_m: NDArray[np.float32],
+    amplitude: NDArray[np.float32] | None,
+    evidence: NDArray[np.float32],
+    centres: NDArray[np.float64],
+    directions: NDArray[np.float64],
+    pitch_px: NDArray[np.float64],
+    camera: CameraModel,
+) -> tuple[NDArray[np.float64], NDArray[np.complex128] | None]:
+    """What lies behind the mesh around each crossing, seen at the four neighbouring holes' centres
+    (half a pitch along both bars) where they show background (no bar evidence): its ray length
+    (median, m; NaN where no hole shows any: nothing in range behind the mesh) and, with an amplitude
+    image, its mean phasor (0 where none: no light to mix in)."""
+    height, width = depth_m.shape
+    a, b = directions[:, 0], directions[:, 1]
+    signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], float)
+    offsets = 0.5 * pitch_px[:, None, None] * (signs[None, :, :1] * a[:, None] + signs[None, :, 1:] * b[:, None])
+    xy = centres[:, None, :] + offsets  # (N, 4, 2)
+    cols, rows = np.round(xy[..., 0]).astype(int), np.round(xy[..., 1]).astype(int)
+    inside = (cols >= 0) & (cols < width) & (rows >= 0) & (rows < height)
+    cols, rows = cols.clip(0, width - 1), rows.clip(0, height - 1)
+    z = depth_m[rows, cols]
+    hole = inside & np.isfinite(z) & (evidence[rows, cols] <= 0.0)
+    inv_cos = _inverse_cosines(cols, rows, camera)
+    ray_m = nanmedian_rows(np.where(hole, z * inv_cos, np.nan))
+    if amplitude is None:
+        return ray_m, None
+    phasor = np.where(hole, _phasors(np.where(hole, z, 0.0), amplitude[rows, cols], inv_cos), 0)
+    return ray_m, phasor.sum(axis=1) / np.maximum(hole.sum(axis=1), 1)
+
+
+def unmix_stray_light(
+    z_m: NDArray, amplitude: NDArray, cols: NDArray, rows: NDArray, stray: NDArray[np.complex128], camera: CameraModel
+) -> NDArray[np.float64]:
+    """Depth of pixels (N, K) at (cols, rows) with the stray background light removed from their phasors.
+
+    stray (N,) is the background phasor that the halo adds to each crossing's pixels (stray_share of
+    the local background's); subtracting it turns each phasor's phase back by the amount the halo
+    turned it. A pixel's phasor: amplitude exp(i 2 pi d / R), d its ray's length.
+    """
+    height, width = amplitude.shape
+    rows_c, cols_c = rows.clip(0, height - 1), cols.clip(0, width - 1)
+    inv_cos = _inverse_cosines(cols_c, rows_c, camera)
+    phasor = _phasors(np.nan_to_num(z_m), amplitude[rows_c, cols_c].astype(np.float64), inv_cos)
+    turn = np.angle((phasor - stray[:, None]) * np.conj(phasor))
+    corrected = z_m + turn * (UNAMBIGUOUS_RANGE_M / (2.0 * np.pi)) / inv_cos
+    return np.where(np.abs(phasor) > 0, corrected, z_m)
+
+
+def core_depth(
+    depth_m: NDArray[np.float32],
+    centres: NDArray[np.float64],
+    bar_px: NDArray[np.float64],
+    gradient: NDArray[np.float64] | None = None,
+    amplitude: NDArray | None = None,
+    front_dirs: NDArray[np.float64] | None = None,
+    background: tuple[CameraModel, NDArray, NDArray | None] | None = None,
+) -> NDArray[np.float64]:
+    """Depth of the front bar's surface at each crossing from a small disc of pixels there.
+
+    The disc (radius the larger of 1.5 px and a bar radius) sits on the crossing, the least mixed
+    part of the mesh: there the front bar lies over the back one, so the lens blur mixes in bar light
+    from four sides instead of background light from two. background = (camera, ray length of the
+    local background (N,), stray (N,) complex or None): the stray light phasor is first removed
+    from every pixel's (unmix_stray_light). gradient (N, 2), m per pixel, is the mesh's depth slope
+    in the image; removing it keeps an inclined mesh from biasing the estimate towards its near side.
+    With an amplitude image only pixels at least AMPLITUDE_SHARE as bright as the front bar's
+    brightest pixel on its centre line take part (mixed pixels are darker), and on wide bars only
+    those near the front bar's centre line (STRIP_ACROSS). Of those, the mean of
+    (bar px - 1)^2 of them (at least LOWEST_K): on bars MEDIAN_FROM_BAR_PX wide or more the median
+    ones (the minimum of n noisy pixels reads about one sigma near: -2 to -8 mm on the dark far side
+    of a 50 deg view), on thinner ones the front-most ones, since mixing with what is behind pushes
+    every pixel back, more than noise spreads them. When the background lies more than half the
+    unambiguous range behind the bar, mixing turns the phase the other way and mixed pixels read
+    nearer: then the median ones too.
+    """
+    height, width = depth_m.shape
+    if len(centres) == 0:
+        return np.zeros(0)
+    radius = np.maximum(0.45 * bar_px, 1.5)
+    reach = int(np.ceil(radius.max()))
+    offsets = np.arange(-reach, reach + 1)
+    du, dv = np.meshgrid(offsets, offsets)
+    base = np.round(centres).astype(int)
+    cols = base[:, 0, None] + du.ravel()[None]
+    rows = base[:, 1, None] + dv.ravel()[None]
+    inside = (cols >= 0) & (cols < width) & (rows >= 0) & (rows < height)
+    du_c, dv_c = cols - centres[:, 0, None], rows - centres[:, 1, None]
+    near = np.hypot(du_c, dv_c) <= radius[:, None]
+    z = np.where(inside & near, depth_m[rows.clip(0, height - 1), cols.clip(0, width - 1)], np.nan)
+    flipped = np.zeros(len(centres), bool)
+    if background is not None:
+        camera, background_m, stray = background
+        if stray is not None and amplitude is not None:
+            z = unmix_stray_light(z, amplitude, cols, rows, stray, camera)
+        # mixing turns a phase towards the background's along the shorter way round: with the
+        # background beyond half the unambiguous range behind, mixed pixels read nearer, not further
+        inv_cos = _inverse_cosines(base[:, 0], base[:, 1], camera)
+        behind_m = (background_m - nanmedian_rows(z) * inv_cos) % UNAMBIGUOUS_RANGE_M
+        flipped = np.isfinite(behind_m) & (behind_m > 0.5 * UNAMBIGUOUS_RANGE_M)
+    if gradient is not None:
+        z = z - (gradient[:, 0, None] * du_c + gradient[:, 1, None] * dv_c)
+    if amplitude is not None:
+        bright = np.where(inside & near, amplitude[rows.clip(0, height - 1), cols.clip(0, width - 1)], 0.0)
+        reference = bright
+        if front_dirs is not None:
+            # the reference is the front bar's own brightest pixel: seen obliquely along its length it
+            # is darker than the back bar, which faces the camera, and must not be gated out for that
+            across = np.abs(du_c * -front_dirs[:, 1, None] + dv_c * front_dirs[:, 0, None])
+            on_line = across <= np.maximum(0.5, 0.3 * bar_px)[:, None]
+            reference = np.where(on_line, bright, 0.0)
+        level = np.maximum(reference.max(axis=1, keepdims=True), AMPLITUDE_FLOOR * bright.max(axis=1, keepdims=True))
+        z = np.where(bright >= AMPLITUDE_SHARE * level, z, np.nan)
+    if front_dirs is not None and STRIP_ACROSS > 0:
+        across = np.abs(du_c * -front_dirs[:, 1, None] + dv_c * front_dirs[:, 0, None])
+        strip = across <= np.maximum(0.5, STRIP_ACROSS * bar_px)[:, None]
+        z = np.where(strip | (bar_px < STRIP_FROM_BAR_PX)[:, None], z, np.nan)
+    finite = np.isfinite(z)
+    ordered = np.sort(np.where(finite, z, np.inf), axis=1)
+    count = np.clip(np.round(LOWEST_PER_PX2 * (bar_px - 1.0) ** 2), LOWEST_K, ordered.shape[1]).astype(int)
+    rank = np.arange(ordered.shape[1])[None]
+    # flipped: mixed pixels read near, so the purest are not the front-most: the middle ones are
+    median_rank = (finite.sum(axis=1, keepdims=True) - 1) // 2
+    central = flipped | (bar_px >= MEDIAN_FROM_BAR_PX)
+    start = np.where(central[:, None], np.maximum(median_rank - count[:, None] // 2, 0), 0)
+    usable = np.isfinite(ordered) & (rank >= start) & (rank < start + count[:, None])
+    lowest = np.where(usable, ordered, 0.0).sum(axis=1) / np.maximum(usable.sum(axis=1), 1)
+    return np.where(finite.any(axis=1), lowest, np.nan)
