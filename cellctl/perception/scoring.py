@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -15,7 +15,8 @@ class Score:
 
     matched: extracted points within tolerance of a true crossing (one per crossing, the nearest);
     found: visible true crossings matched; false: extracted points matching no crossing (visible or
-    not); errors_m: (matched, 3) extracted minus true, camera frame.
+    not); errors_m: (matched, 3) extracted minus true, camera frame; crossings: (matched,) index
+    into the true crossings of each row of errors_m.
     """
 
     found: int
@@ -23,26 +24,31 @@ class Score:
     extracted: int
     false: int
     errors_m: NDArray[np.float64]
+    crossings: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def sigma_mm(self) -> NDArray[np.float64]:
         """Empirical standard deviation per axis (X, Y, Z), mm (the paper's Fig. 10 figure)."""
-        if len(self.errors_m) < 2:
-            return np.full(3, np.nan)
-        return 1000 * self.errors_m.std(axis=0, ddof=1)
+        return sigma_mm(self.errors_m)
 
     @property
     def rms_mm(self) -> NDArray[np.float64]:
         """Root mean square error per axis, mm (bias included)."""
-        if len(self.errors_m) == 0:
-            return np.full(3, np.nan)
-        return 1000 * np.sqrt((self.errors_m**2).mean(axis=0))
+        return rms_mm(self.errors_m)
 
     @property
     def bias_mm(self) -> NDArray[np.float64]:
-        if len(self.errors_m) == 0:
-            return np.full(3, np.nan)
-        return 1000 * self.errors_m.mean(axis=0)
+        """Mean error per axis, mm."""
+        return bias_mm(self.errors_m)
+
+    def errors_at(self, crossings: NDArray) -> NDArray[np.float64]:
+        """(n, 3) errors at the given true crossings (each must be matched), in the order given."""
+        wanted = [int(c) for c in np.asarray(crossings).reshape(-1)]
+        row_of = {int(c): row for row, c in enumerate(self.crossings)}
+        missing = [c for c in wanted if c not in row_of]
+        if missing:
+            raise ValueError(f"errors_at: crossings {missing[:5]} were not matched by this score")
+        return self.errors_m[np.array([row_of[c] for c in wanted], np.int64)].reshape(-1, 3)
 
     @property
     def found_fraction(self) -> float:
@@ -80,4 +86,41 @@ def score(
     chosen = np.array(sorted(best.values()), int)
     errors = points_m[chosen] - truth_m[nearest[chosen]] if len(chosen) else np.zeros((0, 3))
     found = int(sum(visible[c] for c in best))
-    return Score(found, int(visible.sum()), len(points_m), len(points_m) - len(chosen), errors)
+    crossings = nearest[chosen].astype(np.int64)
+    return Score(found, int(visible.sum()), len(points_m), len(points_m) - len(chosen), errors, crossings)
+
+
+def sigma_mm(errors_m: NDArray) -> NDArray[np.float64]:
+    """Empirical standard deviation per axis of (n, 3) errors in metres, mm (n - 1 in the divisor; NaN below 2)."""
+    errors_m = np.asarray(errors_m, float).reshape(-1, 3)
+    if len(errors_m) < 2:
+        return np.full(3, np.nan)
+    return 1000 * errors_m.std(axis=0, ddof=1)
+
+
+def rms_mm(errors_m: NDArray) -> NDArray[np.float64]:
+    """Root mean square per axis of (n, 3) errors in metres, mm: bias included (NaN when empty)."""
+    errors_m = np.asarray(errors_m, float).reshape(-1, 3)
+    if len(errors_m) == 0:
+        return np.full(3, np.nan)
+    return 1000 * np.sqrt((errors_m**2).mean(axis=0))
+
+
+def bias_mm(errors_m: NDArray) -> NDArray[np.float64]:
+    """Mean per axis of (n, 3) errors in metres, mm (NaN when empty)."""
+    errors_m = np.asarray(errors_m, float).reshape(-1, 3)
+    if len(errors_m) == 0:
+        return np.full(3, np.nan)
+    return 1000 * errors_m.mean(axis=0)
+
+
+def common_crossings(*scores: Score) -> NDArray[np.int64]:
+    """The true crossings every one of the scores matched (ascending): the common subset on which
+    methods' errors compare on the same crossings rather than each on the ones it happened to find.
+    All scores must be against the same truth."""
+    if not scores:
+        return np.zeros(0, np.int64)
+    common = np.unique(scores[0].crossings)
+    for other in scores[1:]:
+        common = np.intersect1d(common, other.crossings)
+    return np.asarray(common, np.int64)
