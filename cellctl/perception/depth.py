@@ -203,7 +203,9 @@ def core_depth(
         # background beyond half the unambiguous range behind, mixed pixels read nearer, not further
         inv_cos = _inverse_cosines(base[:, 0], base[:, 1], camera)
         behind_m = (background_m - nanmedian_rows(z) * inv_cos) % UNAMBIGUOUS_RANGE_M
-        flipped = np.isfinite(behind_m) & (behind_m > 0.5 * UNAMBIGUOUS_RANGE_M)
+        # no valid background: nothing in range (no mixing: all pixels agree) or a dim one beyond the
+        # camera's range or threshold whose phase is unknown, so mixing may pull either way: the median
+        flipped = ~np.isfinite(behind_m) | (behind_m > 0.5 * UNAMBIGUOUS_RANGE_M)
     if gradient is not None:
         z = z - (gradient[:, 0, None] * du_c + gradient[:, 1, None] * dv_c)
     if amplitude is not None:

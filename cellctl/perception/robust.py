@@ -504,8 +504,12 @@ def extract_robust(
     offsets = np.arange(-2, 3)
     window_rows = np.clip(rows[:, None, None] + offsets[None, :, None], 0, depth_m.shape[0] - 1)
     window_cols = np.clip(cols[:, None, None] + offsets[None, None, :], 0, depth_m.shape[1] - 1)
-    local_z = np.nanmin(depth_m[window_rows, window_cols].reshape(len(rows), -1), axis=1, initial=FAR_M)
-    local_z = np.where(local_z < FAR_M * 0.5, local_z, z_mesh)
+    # a low quantile of the window, not its minimum: a mixed pixel between a bar and a background beyond
+    # the unambiguous range reads far nearer than the bar (its phase wraps) and would double the scale
+    window_z = depth_m[window_rows, window_cols].reshape(len(rows), -1)
+    lower_half = np.where(window_z <= nanmedian_rows(window_z)[:, None], window_z, np.nan)
+    local_z = nanmedian_rows(lower_half)
+    local_z = np.where(np.isfinite(local_z), local_z, z_mesh)
     ratio = np.clip(z_mesh / local_z, 0.5, 2.0)
     pitch_px_c = pitch_px * ratio
     bar_px_c = bar_px_global * ratio
