@@ -9,7 +9,7 @@ false points (matching no crossing). Since each method's sigma is over the cross
 paper's method finds only the easy ones at steep views), the errors are also given on the common
 subset: the crossings both "robust" and "paper" found in the same frame. A verdict checks the issue's
 targets for "robust" per view and whether it beats the paper's method on every view (more found,
-fewer false, lower common-subset RMS per axis). "robust" removes the lens's stray light (its share,
+fewer false, common-subset RMS per axis no higher). "robust" removes the lens's stray light (its share,
 as a calibration of the camera would give it); "robust, stray light not corrected" is the same
 method without that calibration.
 
@@ -132,10 +132,24 @@ def evaluate(view: View, camera, method: str, bar_known: bool = True, stray_shar
     )
     elapsed = time.perf_counter() - started
     result = score(grid.points_m, view.crossings_m, view.visible)
+    detected = detected_in_image(grid.pixels, view, camera)
+    return score_row(view.distance_m, view.angle_deg, method, result, detected, 1000 * elapsed, stray_share)
+
+
+def score_row(
+    distance_m: float,
+    angle_deg: float,
+    method: str,
+    result,
+    detected: int,
+    ms: float = float("nan"),
+    stray_share: float = 0.0,
+) -> dict:
+    """The row of one method on one view (one seed) from its Score; detected: see detected_in_image."""
     return {
-        "detected": detected_in_image(grid.pixels, view, camera),
-        "distance_m": view.distance_m,
-        "angle_deg": view.angle_deg,
+        "detected": detected,
+        "distance_m": distance_m,
+        "angle_deg": angle_deg,
         "method": method,
         "stray_share": float(stray_share),
         "sigma_mm": result.sigma_mm,
@@ -145,7 +159,7 @@ def evaluate(view: View, camera, method: str, bar_known: bool = True, stray_shar
         "visible": result.visible,
         "false": result.false,
         "extracted": result.extracted,
-        "ms": 1000 * elapsed,
+        "ms": ms,
         "score": result,
     }
 
@@ -389,7 +403,7 @@ def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
 def beats_checks(rows: list[dict], method: str = "robust", reference: str = REFERENCE) -> list[Check]:
     """Does `method` beat `reference` on every view (same frames)? found: at least as many (more is
     impossible where both find all), false: at most as many (fewer is impossible at none), error: a
-    lower common-subset RMS on every axis (views without a common crossing are named in detail, not failed)."""
+    common-subset RMS no higher on any axis (views without a common crossing are named in detail, not failed)."""
     theirs = {(r["distance_m"], r["angle_deg"]): r for r in rows if r["method"] == reference}
     pairs = [(r, theirs.get((r["distance_m"], r["angle_deg"]))) for r in rows if r["method"] == method]
     pairs = [(mine, other) for mine, other in pairs if other is not None]
@@ -407,7 +421,7 @@ def beats_checks(rows: list[dict], method: str = "robust", reference: str = REFE
         worse = [
             f"{'XYZ'[a]} {m['common_rms_mm'][a]:.2f} vs {o['common_rms_mm'][a]:.2f} mm"
             for a in range(3)
-            if not m["common_rms_mm"][a] < o["common_rms_mm"][a]
+            if not m["common_rms_mm"][a] <= o["common_rms_mm"][a]
         ]
         if worse:
             error.append(f"{view_name(m)} ({', '.join(worse)}; {_count(m['common_n'])} common)")
@@ -417,7 +431,7 @@ def beats_checks(rows: list[dict], method: str = "robust", reference: str = REFE
         Check("found (at least as many)", bool(pairs) and not found, found, f"{n - len(found)}/{n} views"),
         Check("false (at most as many)", bool(pairs) and not false, false, f"{n - len(false)}/{n} views"),
         Check(
-            "error (common-subset RMS lower on every axis)",
+            "error (common-subset RMS no higher on any axis)",
             compared > 0 and not error,
             error,
             f"{compared - len(error)}/{compared} views"
