@@ -366,7 +366,7 @@ def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
             f"every visible crossing found up to {NEAR_M:g} m",
             bool(near) and not failing,
             failing,
-            f"{100 * share:.1f} % over {len(near)} views",
+            f"{100 * share:.1f} % pooled over {len(near)} views",
         )
     )
     failing = [
@@ -380,7 +380,7 @@ def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
             f">= {100 * FOUND_FAR_TARGET:.0f} % found at {FAR_M:g} m (per view)",
             bool(far) and not failing,
             failing,
-            f"{100 * share:.1f} % over {len(far)} views" if far else f"no view at {FAR_M:g} m",
+            f"{100 * share:.1f} % pooled over {len(far)} views" if far else f"no view at {FAR_M:g} m",
         )
     )
     failing = [
@@ -394,7 +394,7 @@ def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
             f"<= {100 * FALSE_TARGET:g} % false (per view)",
             bool(mine) and not failing,
             failing,
-            f"{100 * share:.2f} % over {len(mine)} views",
+            f"{100 * share:.2f} % pooled over {len(mine)} views",
         )
     )
     return checks
@@ -467,7 +467,7 @@ def plot(rows: list[dict], path: Path) -> None:
     angles = sorted({r["angle_deg"] for r in rows})
     distances = sorted({r["distance_m"] for r in rows})
     panels = [("sigma X [mm]", 0, 12.0), ("sigma Y [mm]", 1, 12.0), ("sigma Z [mm]", 2, 12.0), ("found [%]", 3, 100.0)]
-    cell_w, cell_h, left, top = 290, 220, 50, 40
+    cell_w, cell_h, left, top = 290, 220, 50, 52
     methods = list(dict.fromkeys(r["method"] for r in rows))
     image = np.full((top + len(methods) * (cell_h + 40) + 40, left + 4 * (cell_w + 50) + 20, 3), 255, np.uint8)
     colours = [

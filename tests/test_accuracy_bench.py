@@ -141,7 +141,7 @@ def test_verdict_names_exactly_the_failing_views():
     assert checks["every visible crossing found up to 1 m"].failing == ["1.0 m 30 deg (38/40)"]
     far = checks[">= 90 % found at 1.4 m"]
     assert not far.met and far.failing == ["1.4 m 50 deg (85.0 %)"]
-    assert far.detail == f"{100 * 70 / 80:.1f} % over 2 views"
+    assert far.detail == f"{100 * 70 / 80:.1f} % pooled over 2 views"
     assert checks["<= 1 % false"].failing == ["1.4 m 50 deg (1/35 = 2.9 %)"]
 
     beats = {c.name.split(" (")[0]: c for c in bench.beats_checks(rows)}
@@ -157,7 +157,8 @@ def test_verdict_names_exactly_the_failing_views():
 
     text = bench.verdict(rows)
     assert text.count("NOT MET") == 8  # sigma, RMS, found near, found far, false; found, false, error
-    assert "- >= 90 % found at 1.4 m (per view): NOT MET (87.5 % over 2 views); failing: 1.4 m 50 deg (85.0 %)" in text
+    line = "- >= 90 % found at 1.4 m (per view): NOT MET (87.5 % pooled over 2 views); failing: 1.4 m 50 deg (85.0 %)"
+    assert line in text.splitlines()
 
 
 def test_views_without_a_common_crossing_are_not_compared():
