@@ -10,6 +10,8 @@ from numpy.typing import NDArray
 from cellctl.errors import FormatError
 from cellctl.formats import CameraModel
 
+MIN_GAP_M = 0.03  # a mesh stands at least this far in front of what is behind it
+
 
 @dataclass
 class GridPoints:

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellctl.formats import CameraModel
-from cellctl.perception.common import nanmedian_rows, pixels_to_rays
+from cellctl.perception.common import MIN_GAP_M, nanmedian_rows, pixels_to_rays
 
 AMPLITUDE_SHARE = 0.85  # core pixels darker than this share of the front bar's brightest are mixed
 # depth of a crossing from the disc's pixels: the mean of a few of them, (bar px - 1)^2 many (at least
@@ -90,7 +90,23 @@ def front_depth(
     scale = np.minimum(1.0, steepest / np.maximum(np.linalg.norm(gradient, axis=1), 1e-12))
     gradient = gradient * scale[:, None]
     front_dirs = directions[np.arange(n), front]
-    return core_depth(depth_m, centres, bar_px, gradient, amplitude, front_dirs, background), front
+    z_m = core_depth(depth_m, centres, bar_px, gradient, amplitude, front_dirs, background)
+    if background is not None:
+        z_m = np.where(on_background(z_m, centres, background[0], background[1]), np.nan, z_m)
+    return z_m, front
+
+
+def on_background(
+    z_m: NDArray[np.float64], centres: NDArray[np.float64], camera: CameraModel, background_m: NDArray[np.float64]
+) -> NDArray[np.bool_]:
+    """Crossings that do not stand in front of the background seen through their holes (ray length
+    background_m, NaN where none): noise on a dim background can look like a grid of bars, but a mesh
+    stands at least MIN_GAP_M in front of what is behind it (modulo the unambiguous range)."""
+    height, width = camera.height, camera.width
+    cols = np.clip(np.round(centres[:, 0]).astype(int), 0, width - 1)
+    rows = np.clip(np.round(centres[:, 1]).astype(int), 0, height - 1)
+    behind_m = (background_m - z_m * _inverse_cosines(cols, rows, camera)) % UNAMBIGUOUS_RANGE_M
+    return np.isfinite(behind_m) & ((behind_m < MIN_GAP_M) | (behind_m > UNAMBIGUOUS_RANGE_M - MIN_GAP_M))
 
 
 def _phasors(z_m: NDArray, amplitude: NDArray, inv_cos: NDArray) -> NDArray[np.complex128]:
