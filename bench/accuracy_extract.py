@@ -330,7 +330,7 @@ class Check:
 
 def _worst_axis(values_mm) -> str:
     axis = int(np.nanargmax(values_mm)) if np.any(np.isfinite(values_mm)) else 0
-    return f"{'XYZ'[axis]} {values_mm[axis]:.1f} mm" if np.isfinite(values_mm[axis]) else "no figure"
+    return f"{'XYZ'[axis]} {values_mm[axis]:.2f} mm" if np.isfinite(values_mm[axis]) else "no figure"
 
 
 def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
@@ -352,7 +352,7 @@ def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
                 f"<= {ERROR_TARGET_MM:g} mm per axis up to {NEAR_M:g} m ({label})",
                 bool(near) and not failing,
                 failing,
-                f"worst {worst:.1f} mm over {len(near)} views",
+                f"worst {worst:.2f} mm over {len(near)} views",
             )
         )
     failing = [

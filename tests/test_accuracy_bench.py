@@ -137,7 +137,7 @@ def test_verdict_names_exactly_the_failing_views():
     ]
     checks = {c.name.split(" (")[0]: c for c in bench.target_checks(rows)}
     sigma = checks["<= 2 mm per axis up to 1 m"]
-    assert not sigma.met and sigma.failing == [f"1.0 m 30 deg (Z {2.5 * np.sqrt(38 / 37):.1f} mm)"]
+    assert not sigma.met and sigma.failing == [f"1.0 m 30 deg (Z {2.5 * np.sqrt(38 / 37):.2f} mm)"]
     assert checks["every visible crossing found up to 1 m"].failing == ["1.0 m 30 deg (38/40)"]
     far = checks[">= 90 % found at 1.4 m"]
     assert not far.met and far.failing == ["1.4 m 50 deg (85.0 %)"]
