@@ -135,9 +135,12 @@ def test_verdict_names_exactly_the_failing_views():
         *view_rows(1.4, 0, 36, 0, 0.0010, 16, 0),  # 90.0 % at 1.4 m: just met
         *view_rows(1.4, 50, 34, 1, 0.0020, 36, 0),  # 85 % (fails), 1 false in 35 (fails), fewer found, Z worse
     ]
-    checks = {c.name.split(" (")[0]: c for c in bench.target_checks(rows)}
-    sigma = checks["<= 2 mm per axis up to 1 m"]
+    sigma, rms, *others = bench.target_checks(rows)
+    assert sigma.name == "<= 2 mm per axis up to 1 m (sigma, as Fig. 10)"
     assert not sigma.met and sigma.failing == [f"1.0 m 30 deg (Z {2.5 * np.sqrt(38 / 37):.2f} mm)"]
+    assert rms.name == "<= 2 mm per axis up to 1 m (RMS, bias included)"
+    assert not rms.met and rms.failing == ["1.0 m 30 deg (Z 2.50 mm)"]  # no bias: RMS = spread exactly
+    checks = {c.name.split(" (")[0]: c for c in others}
     assert checks["every visible crossing found up to 1 m"].failing == ["1.0 m 30 deg (38/40)"]
     far = checks[">= 90 % found at 1.4 m"]
     assert not far.met and far.failing == ["1.4 m 50 deg (85.0 %)"]
