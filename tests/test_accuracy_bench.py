@@ -113,17 +113,19 @@ def test_pool_over_seeds_means_counts_and_pools_errors():
         bench.pool([seeds[0], bench.score_row(0.8, 10, "robust", first, 10)])
 
 
-def view_rows(distance_m, angle_deg, robust_found, robust_false, robust_spread_m, paper_found, paper_false):
-    """Both methods on one constructed 10 x 4 view (40 visible crossings): each finds the first
-    `found` crossings, robust with Z +-robust_spread_m, the paper's with Z +-1.5 mm, plus false points."""
+def view_rows(distance_m, angle_deg, robust_found, robust_false, robust_spread_m, paper_found, paper_false, hidden=0):
+    """Both methods on one constructed 10 x 4 view (40 crossings, the last `hidden` not visible): each
+    finds the first `found` crossings, robust with Z +-robust_spread_m, the paper's with Z +-1.5 mm,
+    plus false points."""
     truth = lattice()
+    visible = np.arange(len(truth)) < len(truth) - hidden
     rows = []
     for method, found, false, spread in (
         ("paper", paper_found, paper_false, 0.0015),
         ("robust", robust_found, robust_false, robust_spread_m),
     ):
         points = method_points(truth, range(found), alternating(found, spread), false)
-        rows.append(bench.score_row(distance_m, angle_deg, method, score(points, truth), found))
+        rows.append(bench.score_row(distance_m, angle_deg, method, score(points, truth, visible), found))
     bench.add_common(rows)
     return [bench.pool([row]) for row in rows]
 
@@ -131,7 +133,7 @@ def view_rows(distance_m, angle_deg, robust_found, robust_false, robust_spread_m
 def test_verdict_names_exactly_the_failing_views():
     rows = [
         *view_rows(0.4, 0, 40, 0, 0.0005, 40, 3),  # all targets met, beats the paper
-        *view_rows(1.0, 30, 38, 0, 0.0025, 20, 0),  # misses 2 near; sigma 2.5 * sqrt(38/37) mm > 2 mm
+        *view_rows(1.0, 30, 38, 0, 0.0025, 20, 0, hidden=1),  # misses 1 of 39; sigma 2.5 * sqrt(38/37) mm > 2
         *view_rows(1.4, 0, 36, 0, 0.0010, 16, 0),  # 90.0 % at 1.4 m: just met
         *view_rows(1.4, 50, 34, 1, 0.0020, 36, 0),  # 85 % (fails), 1 false in 35 (fails), fewer found, Z worse
     ]
@@ -141,7 +143,7 @@ def test_verdict_names_exactly_the_failing_views():
     assert rms.name == "<= 2 mm per axis up to 1 m (RMS, bias included)"
     assert not rms.met and rms.failing == ["1.0 m 30 deg (Z 2.50 mm)"]  # no bias: RMS = spread exactly
     checks = {c.name.split(" (")[0]: c for c in others}
-    assert checks["every visible crossing found up to 1 m"].failing == ["1.0 m 30 deg (38/40)"]
+    assert checks["every visible crossing found up to 1 m"].failing == ["1.0 m 30 deg (38/39)"]
     far = checks[">= 90 % found at 1.4 m"]
     assert not far.met and far.failing == ["1.4 m 50 deg (85.0 %)"]
     assert far.detail == f"{100 * 70 / 80:.1f} % pooled over 2 views"
