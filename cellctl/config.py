@@ -107,11 +107,15 @@ class CameraConfig:
     frames_averaged: int = 10
     exposure_us: float = 1000.0
     timeout_s: float = 3.0
+    # the lens's stray light share (`cellctl stray` measures it); written into every capture's camera.json
+    stray_share: float = 0.0
 
     def __post_init__(self) -> None:
         _check_range("frames_averaged", self.frames_averaged, 1, 256)
         _check_positive("exposure_us", self.exposure_us)
         _check_positive("timeout_s", self.timeout_s)
+        if not 0 <= self.stray_share < 0.5:
+            raise ValueError(f"stray_share must be a share in [0, 0.5), got {self.stray_share}")
 
 
 @dataclass(frozen=True)

@@ -192,6 +192,7 @@ class CameraModel:
     exposure_us: float | None = None
     frames_averaged: int | None = None
     temperature_c: float | None = None
+    stray_share: float | None = None  # the lens's stray light share (calibrated; cellctl.calibration.stray)
 
     @property
     def matrix(self) -> NDArray[np.float64]:
@@ -214,7 +215,7 @@ class CameraModel:
             "depth_scale": self.depth_scale,
             "depth_kind": self.depth_kind,
         }
-        for key in ("serial", "exposure_us", "frames_averaged", "temperature_c"):
+        for key in ("serial", "exposure_us", "frames_averaged", "temperature_c", "stray_share"):
             value = getattr(self, key)
             if value is not None:
                 out[key] = value
@@ -247,6 +248,11 @@ class CameraModel:
             optional["frames_averaged"] = int(_field(data, "frames_averaged", source, int))
         if data.get("temperature_c") is not None:
             optional["temperature_c"] = _number(data, "temperature_c", source)
+        if data.get("stray_share") is not None:
+            share = _number(data, "stray_share", source)
+            if not 0 <= share < 0.5:
+                raise FormatError(f"{source}: field 'stray_share' must be a share in [0, 0.5), got {share:g}")
+            optional["stray_share"] = share
         return cls(
             width,
             height,

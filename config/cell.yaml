@@ -26,6 +26,9 @@ cameras:
       quat_wxyz: [1.0, 0.0, 0.0, 0.0]
     frames_averaged: 10
     exposure_us: 1000
+    # The lens's stray light share: the simulated Helios scatters 3 % of its light into a wide halo
+    # (drivers/sim/tof.py ToFPhysics.stray_fraction); `cellctl stray SESSION` recovers it from a session.
+    stray_share: 0.03
 
 mesh:
   pitch_m: 0.08

@@ -31,6 +31,11 @@ cameras:
       quat_wxyz: [1.0, 0.0, 0.0, 0.0]
     frames_averaged: 30     # the paper averaged 30 frames of 250 us
     exposure_us: 250
+    # The lens's stray light share (the light it scatters into a wide halo, which pulls thin bars'
+    # depth towards the background at range). 0.0 (not corrected) until measured: run a scan cycle
+    # (coarse at 1-1.4 m, refined at 0.4 m), then `cellctl stray /var/lib/cellctl/sessions/NNNN --camera cam0`
+    # and put the share it prints here (typically 0.01-0.05). Each camera has its own.
+    stray_share: 0.0
   - name: cam1
     driver: aravis
     address: "223400124"
@@ -40,6 +45,7 @@ cameras:
       quat_wxyz: [1.0, 0.0, 0.0, 0.0]
     frames_averaged: 30
     exposure_us: 250
+    stray_share: 0.0        # measured per camera: `cellctl stray SESSION --camera cam1`
 
 mesh:
   pitch_m: 0.08

@@ -112,3 +112,24 @@ def test_a_bad_override_names_the_set_that_made_it(tmp_path):
     broken = write(tmp_path, "plc: {port: fifty}")
     with pytest.raises(ConfigError, match=f"^{broken}: plc.port must be an integer"):
         load_config(broken, ["plc.host=127.0.0.1"])  # the file's own mistake still names the file
+
+
+def test_camera_stray_share_defaults_to_zero_and_is_a_share(tmp_path):
+    assert load_config(write(tmp_path, "cameras: [{name: a}]")).cameras[0].stray_share == 0.0
+    assert load_config(write(tmp_path, "cameras: [{name: a, stray_share: 0.02}]")).cameras[0].stray_share == 0.02
+    # the simulated cell carries the simulated lens's share; the real cell's is 0 until measured
+    from drivers.sim.tof import ToFPhysics
+
+    assert load_config(DEFAULT_CONFIG).camera("cam0").stray_share == pytest.approx(ToFPhysics().stray_fraction)
+    real = load_config(DEFAULT_CONFIG.parent / "example-real-cell.yaml")
+    assert [camera.stray_share for camera in real.cameras] == [0.0, 0.0]
+    for text, message in (
+        ("cameras: [{name: a, stray_share: 0.5}]", "stray_share must be a share in [0, 0.5), got 0.5"),
+        ("cameras: [{name: a, stray_share: -0.1}]", "stray_share must be a share in [0, 0.5)"),
+        ("cameras: [{name: a, stray_share: lots}]", "cameras[0].stray_share must be a number"),
+        ("cameras: [{name: a, stray_shares: 0.03}]", "unknown field 'cameras[0].stray_shares'"),
+    ):
+        path = write(tmp_path, text)
+        with pytest.raises(ConfigError) as error:
+            load_config(path)
+        assert message in str(error.value) and str(path) in str(error.value) and "\n" not in str(error.value)

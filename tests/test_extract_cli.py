@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -94,3 +95,51 @@ def test_capture_without_mesh_gives_an_empty_list_and_its_reason(fixtures_dir, t
 def test_nonsense_stray_share_is_one_line_and_exit_2(fixtures_dir, capsys):
     argv = ["extract", str(fixtures_dir / "capture_planar"), "--stray-share", "0.7"]
     assert "--stray-share" in _one_line_error(capsys, argv)
+
+
+@pytest.fixture(scope="module")
+def far_capture(tmp_path_factory):
+    """A rendered capture of a planar mesh 1.2 m away whose camera.json carries the simulated lens's
+    stray light share, and the mesh's crossings in its camera frame (the truth, kept outside)."""
+    from cellctl.geometry import apply_transform, invert_transform
+    from drivers.sim.optics import helios_camera_model
+    from drivers.sim.render import render_capture
+    from drivers.sim.scenes import scene_by_name
+    from drivers.sim.tof import ToFPhysics
+
+    scene = scene_by_name("mesh_planar", pitch_m=0.08, size_m=(0.8, 0.56))
+    pose = scene.camera_pose(1.2, 10.0)
+    camera = dataclasses.replace(helios_camera_model(), stray_share=ToFPhysics().stray_fraction)
+    capture, _ = render_capture(scene, camera, pose, "far", 4, np.random.default_rng(2))
+    folder = write_capture(tmp_path_factory.mktemp("far") / "far", capture)
+    return folder, apply_transform(invert_transform(pose), scene.mesh.grid_points_world())
+
+
+def _depth_bias_mm(points, crossings) -> float:
+    from scipy.spatial import cKDTree
+
+    distance, nearest = cKDTree(crossings).query(np.asarray(points))
+    near = distance < 0.03
+    assert near.sum() >= 0.9 * len(crossings), "nearly every crossing found"
+    return float(1000 * np.median(np.asarray(points)[near, 2] - crossings[nearest[near], 2]))
+
+
+def test_extract_removes_the_stray_light_share_of_camera_json_unless_told_0(far_capture, tmp_path, capsys):
+    folder, crossings = far_capture
+    out = {}
+    for name, extra in (("default", []), ("off", ["--stray-share", "0"]), ("given", ["--stray-share", "0.03"])):
+        argv = ["extract", str(folder), "--pitch", "0.08", "--bar-diameter", "0.004", "--json", str(tmp_path / name)]
+        assert main(argv + extra) == 0
+        out[name] = (json.loads((tmp_path / name).read_text())["far"], capsys.readouterr().err)
+    assert "stray light share: 0.03 (camera.json)" in out["default"][1]
+    assert "stray light share: 0 (--stray-share: correction off)" in out["off"][1]
+    assert out["default"][0] == out["given"][0], "the default is camera.json's share"
+    # uncorrected, the lens's halo pulls the thin bars' depth back by several mm at 1.2 m (README);
+    # corrected, what is left is the extractor's own mixing bias (about 2-5 mm here)
+    bias_default, bias_off = _depth_bias_mm(out["default"][0], crossings), _depth_bias_mm(out["off"][0], crossings)
+    assert bias_off > 6.0 and bias_default < bias_off - 4.0, (bias_default, bias_off)
+
+
+def test_extract_without_a_calibrated_share_says_it_does_not_correct(fixtures_dir, capsys):
+    assert main(["extract", str(fixtures_dir / "capture_planar"), "--pitch", "0.05"]) == 0
+    assert "stray light share: 0 (no stray_share in camera.json: not corrected" in capsys.readouterr().err

@@ -1,5 +1,6 @@
 """Capture folders, calibration datasets, pose sets and surfaces: round trips and clear errors."""
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -238,3 +239,20 @@ def test_written_files_and_folders_get_the_umask_mode_not_mkstemps_0600(tmp_path
     assert (tmp_path / "c").stat().st_mode & 0o777 == 0o777 & ~umask
     write_surface(tmp_path / "s.ply", Surface(np.eye(3), np.array([[0, 1, 2]])))
     assert (tmp_path / "s.ply").stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_camera_stray_share_is_optional_round_trips_and_is_validated(capture_dir, tmp_path):
+    # a camera.json without the key reads exactly as before (None) and writes no key
+    assert read_capture(capture_dir).camera.stray_share is None
+    assert "stray_share" not in json.loads((capture_dir / "camera.json").read_text())
+    calibrated = Capture("c001", make_capture().depth_m, dataclasses.replace(CAMERA, stray_share=0.03))
+    write_capture(tmp_path / "c001", calibrated)
+    assert json.loads((tmp_path / "c001" / "camera.json").read_text())["stray_share"] == 0.03
+    assert read_capture(tmp_path / "c001").camera == calibrated.camera
+    for value, message in ((0.5, "must be a share in [0, 0.5)"), (-0.01, "must be a share"), ("3 %", "int or float")):
+        _edit(capture_dir / "camera.json", stray_share=value)
+        with pytest.raises(FormatError) as error:
+            read_capture(capture_dir)
+        text = str(error.value)
+        assert "field 'stray_share'" in text and message in text, text
+        assert str(capture_dir / "camera.json") in text and "\n" not in text

@@ -80,8 +80,13 @@ def _capture_at(ctx: StepContext, step: str, index: int, camera_name: str, frame
     # frames_averaged of the config is accumulated on the device (devices.py); `frames` more in the driver
     accumulated = min(ctx.config.camera(camera_name).frames_averaged, 32) * frames
     ctx.add_timing("acquire.camera_s", accumulated * HELIOS_FRAME_S)
+    # the lens's calibrated stray light share (config), so every later extraction of it removes it
+    stray_share = ctx.config.camera(camera_name).stray_share or None  # 0: not measured, key left out
     camera = dataclasses.replace(
-        frame.camera, frames_averaged=accumulated, temperature_c=_temperature(ctx, camera_name)
+        frame.camera,
+        frames_averaged=accumulated,
+        temperature_c=_temperature(ctx, camera_name),
+        stray_share=stray_share,
     )
     capture = Capture(f"{index:03d}", frame.depth_m, camera, frame.intensity, CapturePose(camera_name, tcp_in_base))
     folder = write_capture(ctx.session.capture_folder(step, index), capture)

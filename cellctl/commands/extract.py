@@ -5,9 +5,10 @@ cellctl extract CAPTURE... [--pitch M] [--method robust|paper] [--bar-diameter M
   -> {capture_name: [[x, y, z], ...]}: grid points in the camera frame, metres, on the front surface
      of the mesh at each crossing (--point mid: on its mid-surface, where the two layers of bars
      touch). --stray-share: the share of the background's light the camera's lens scatters onto
-     the bars (a calibration of the camera, e.g. 0.03), removed from their phasors with the
-     capture's intensity image (robust; default 0: not corrected). Progress goes to stderr; the
-     JSON to OUT or else stdout.
+     the bars (a calibration of the camera, e.g. 0.03; `cellctl stray` measures it), removed from
+     their phasors with the capture's intensity image (robust). Default: each capture's calibrated
+     share, camera.json "stray_share" (0 where it has none); --stray-share 0 turns the correction
+     off. Progress goes to stderr; the JSON to OUT or else stdout.
 """
 
 from __future__ import annotations
@@ -31,7 +32,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--bar-diameter", type=float, metavar="M", help="bar diameter in metres (robust method)")
     parser.add_argument("--point", choices=("front", "mid"), default="front", help="front surface (default) or mid")
     parser.add_argument(
-        "--stray-share", type=float, default=0.0, metavar="F", help="lens stray light share to remove (default 0)"
+        "--stray-share",
+        type=float,
+        default=None,
+        metavar="F",
+        help="lens stray light share to remove (default: camera.json's stray_share, else 0; 0: off)",
     )
     parser.add_argument("--json", metavar="OUT", help="write the JSON result here (else printed on stdout)")
     parser.set_defaults(handler=run)
@@ -47,15 +52,17 @@ def run(args: argparse.Namespace) -> int:
     for name, value in (("--pitch", args.pitch), ("--bar-diameter", args.bar_diameter)):
         if value is not None and not (0 < value < 10):
             raise FormatError(f"{name} must be a positive length in metres, got {value:g}")
-    if not 0 <= args.stray_share < 0.5:
+    if args.stray_share is not None and not 0 <= args.stray_share < 0.5:
         raise FormatError(f"--stray-share must be a share in [0, 0.5), got {args.stray_share:g}")
     names = [Path(folder).resolve().name for folder in args.captures]
     duplicates = sorted({name for name in names if names.count(name) > 1})
     if duplicates:
         raise FormatError(f"captures share the name {duplicates[0]!r}: the result is keyed by the folder name")
     result: dict[str, list[list[float]]] = {}
-    for folder in args.captures:
+    for index, folder in enumerate(args.captures):
         capture = read_capture(folder)
+        if index == 0 and args.method == "robust":  # after the first read: a user's mistake stays the only line
+            print(f"stray light share: {_stray_note(args.stray_share, args.captures)}", file=sys.stderr)
         started = time.perf_counter()
         grid = extract_grid_points(
             capture.depth_m,
@@ -65,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
             args.bar_diameter,
             capture.intensity,
             args.point,
-            args.stray_share,
+            args.stray_share,  # None: the capture's camera.json
         )
         elapsed_ms = 1000 * (time.perf_counter() - started)
         result[capture.name] = [[round(float(v), 6) for v in point] for point in grid.points_m]
@@ -82,3 +89,21 @@ def run(args: argparse.Namespace) -> int:
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")
     return 0
+
+
+def _stray_note(given: float | None, folders: list[str]) -> str:
+    """Which stray light share the extraction removes and where it comes from (the captures' camera.json)."""
+    from pathlib import Path
+
+    from cellctl.formats import read_camera
+
+    if given is not None:
+        return f"{given:g} (--stray-share{': correction off' if given == 0 else ''})"
+    # only the camera.json files (small); a missing one is left for read_capture to report in order
+    cameras = [read_camera(Path(f) / "camera.json") for f in folders if (Path(f) / "camera.json").is_file()]
+    shares = sorted({camera.stray_share for camera in cameras if camera.stray_share is not None})
+    missing = sum(camera.stray_share is None for camera in cameras)
+    if not shares:
+        return "0 (no stray_share in camera.json: not corrected; measure it with `cellctl stray`)"
+    note = f"{', '.join(f'{share:g}' for share in shares)} (camera.json"
+    return note + (f"; {missing} of {len(cameras)} captures have none: 0 for those)" if missing else ")")

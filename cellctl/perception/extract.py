@@ -13,6 +13,13 @@ METHODS = ("robust", "paper")
 POINTS = ("front", "mid")
 
 
+def resolve_stray_share(stray_share: float | None, camera: CameraModel) -> float:
+    """The stray light share an extraction uses: the given one, else the camera's calibrated one, else 0."""
+    if stray_share is not None:
+        return float(stray_share)
+    return float(camera.stray_share) if camera.stray_share is not None else 0.0
+
+
 def extract_grid_points(
     depth_m: NDArray,
     camera: CameraModel,
@@ -21,7 +28,7 @@ def extract_grid_points(
     bar_diameter_m: float | None = None,
     intensity: NDArray | None = None,
     point: str = "front",
-    stray_share: float = 0.0,
+    stray_share: float | None = None,
 ) -> GridPoints:
     """Grid points of the rebar mesh in one depth image.
 
@@ -35,7 +42,8 @@ def extract_grid_points(
         bar diameter behind the front surface along the local normal). stray_share: the share of
         the background's light the lens scatters onto the bars (a calibration of the camera; needs
         the intensity image; robust only): removed from their phasors, which otherwise read too far
-        at range (e.g. 10-17 mm at 1.2-1.4 m with 3 %). 0 (default): not corrected.
+        at range (e.g. 10-17 mm at 1.2-1.4 m with 3 %). None (default): the camera's calibrated share
+        (camera.stray_share from camera.json; 0 when it has none); 0: not corrected.
     A valid image without a mesh gives an empty result with the reason; a malformed one raises
     FormatError.
     """
@@ -43,6 +51,7 @@ def extract_grid_points(
         raise FormatError(f"unknown grid point kind {point!r}: expected one of {', '.join(POINTS)}")
     if method not in METHODS:
         raise FormatError(f"unknown extraction method {method!r}: expected one of {', '.join(METHODS)}")
+    stray_share = resolve_stray_share(stray_share, camera)
     if not (np.isfinite(stray_share) and 0 <= stray_share < 0.5):
         raise FormatError(f"stray light share must be in [0, 0.5), got {stray_share!r}")
     for name, value in (("pitch", pitch_m), ("bar diameter", bar_diameter_m)):
