@@ -13,13 +13,15 @@ from numpy.typing import NDArray
 from cellctl.formats import CameraModel
 from cellctl.perception.common import MIN_GAP_M, nanmedian_rows, pixels_to_rays
 
-AMPLITUDE_SHARE = 0.85  # core pixels darker than this share of the front bar's brightest are mixed
+AMPLITUDE_SHARE = 0.9  # core pixels darker than this share of the front bar's brightest are mixed
 # depth of a crossing from the disc's pixels: the mean of a few of them, (bar px - 1)^2 many (at least
 # LOWEST_K): the median ones where bars are MEDIAN_FROM_BAR_PX wide or more (their core holds unmixed
 # pixels, and an extreme value of n noisy ones reads one noise sigma off), the front-most ones on
-# thinner bars, where mixing pushes every pixel back by more than the noise
+# thinner bars, where mixing pushes every pixel back by more than the noise (with the lens core's
+# 0.5 px blur and a wall 2 m behind, bars up to 2.5 px wide: at 1 m, 4 mm bars read 1.4 mm sigma
+# front-most vs 2.2 mm median, 10 frames averaged; bench.accuracy_extract)
 LOWEST_PER_PX2 = 1.0
-MEDIAN_FROM_BAR_PX = 2.0
+MEDIAN_FROM_BAR_PX = 2.5
 # on bars STRIP_FROM_BAR_PX wide or more only the disc's pixels within STRIP_ACROSS bar widths of the
 # front bar's centre line: seen steeply the back bar, which faces the camera, fills much of the disc
 STRIP_ACROSS = 0.3
