@@ -36,6 +36,10 @@ from cellctl.perception.depth import front_depth, local_background
 
 FAR_M = 100.0  # depth given to pixels without a measurement: nothing is behind them
 MIN_GAP_M = 0.03  # a mesh must stand at least this far in front of what is behind it
+NOISE_SIGMAS = 5.0  # ... and by this many sigmas of the local depth noise
+NOISE_BLOCK_PX = 16  # the noise is estimated in blocks of this many half-resolution pixels
+NOISE_QUANTILE = 30.0  # ... from this percentile of |z - its 3 x 3 median|, which for Gaussian noise
+RESIDUAL_QUANTILE_TO_SIGMA = 0.268  # ... is this many sigmas (measured on simulated white noise)
 REFINE_PASSES = 1
 RETRY_RESIDUAL_PX = 0.5  # ... and its profile centres lie within this (rms) of the fitted bar lines
 STABLE_PX = 0.5  # a refitted crossing (retry_crossings) must move less than this on a second pass
@@ -94,13 +98,33 @@ def bar_evidence(depth_m: NDArray[np.float32], kernel_px: int) -> tuple[NDArray[
     background = cv2.morphologyEx(_max_pool(filled), cv2.MORPH_CLOSE, element)  # half resolution
     behind = cv2.threshold(background, 0.5 * FAR_M, 1.0, cv2.THRESH_BINARY_INV)[1]  # 1 where something is
     gap = cv2.dilate(cv2.multiply(cv2.subtract(background, _min_pool(filled)), behind), element)
-    inverse_gap = cv2.divide(1.0, cv2.max(gap, MIN_GAP_M))
+    floor = contrast_floor(filled)  # half resolution, like the background
+    inverse_gap = cv2.divide(1.0, cv2.max(gap, floor))
     np.copyto(inverse_gap, np.float32(1e6), where=behind == 0)
     size = (width, height)
     contrast = cv2.subtract(cv2.resize(background, size, interpolation=cv2.INTER_NEAREST), filled)
-    contrast = cv2.threshold(contrast, MIN_GAP_M, 0.0, cv2.THRESH_TOZERO)[1]
+    floor_full = cv2.resize(floor, size, interpolation=cv2.INTER_NEAREST)
+    contrast = cv2.multiply(contrast, cv2.compare(contrast, floor_full, cv2.CMP_GE), scale=1.0 / 255, dtype=cv2.CV_32F)
     evidence = cv2.multiply(contrast, cv2.resize(inverse_gap, size, interpolation=cv2.INTER_NEAREST))
     return cv2.threshold(evidence, 1.0, 1.0, cv2.THRESH_TRUNC)[1], contrast
+
+
+def contrast_floor(filled: NDArray[np.float32]) -> NDArray[np.float32]:
+    """The least depth contrast that counts as a bar, per pixel at half resolution: MIN_GAP_M, or
+    NOISE_SIGMAS times the local depth noise where that is more (a single frame of a dim wall 3 m away
+    scatters by ~2 cm, and its near outliers would otherwise look like bars). The noise: residuals to
+    a 3 x 3 median, and in blocks of NOISE_BLOCK_PX a low quantile of their size, which the bars' edges
+    (a minority of any block's pixels) do not reach."""
+    half = np.ascontiguousarray(filled[0::2, 0::2])
+    residual = cv2.absdiff(half, cv2.medianBlur(half, 3))
+    rows, cols = residual.shape[0] // NOISE_BLOCK_PX, residual.shape[1] // NOISE_BLOCK_PX
+    size = (filled.shape[1] // 2, filled.shape[0] // 2)
+    if rows == 0 or cols == 0:
+        return np.full((size[1], size[0]), MIN_GAP_M, np.float32)
+    blocks = residual[: rows * NOISE_BLOCK_PX, : cols * NOISE_BLOCK_PX].reshape(rows, NOISE_BLOCK_PX, cols, -1)
+    low = np.percentile(blocks.transpose(0, 2, 1, 3).reshape(rows, cols, -1), NOISE_QUANTILE, axis=2)
+    sigma = low.astype(np.float32) * (1.0 / RESIDUAL_QUANTILE_TO_SIGMA)
+    return cv2.max(cv2.resize(sigma * NOISE_SIGMAS, size, interpolation=cv2.INTER_LINEAR), MIN_GAP_M)
 
 
 def _max_pool(image: NDArray[np.float32]) -> NDArray[np.float32]:
