@@ -52,8 +52,10 @@ def main() -> None:
     started = time.perf_counter()
     rows = accuracy_extract.run(log=lambda line: None)  # the full 6 x 6 grid of distances and angles
     print(accuracy_extract.summary(rows))
+    print(accuracy_extract.verdict(rows))
+    views = len({(row["distance_m"], row["angle_deg"]) for row in rows})
     print(
-        f"   accuracy study: {len(rows) // 2} simulated views in {time.perf_counter() - started:.0f} s; "
+        f"   accuracy study: {views} simulated views in {time.perf_counter() - started:.0f} s; "
         "table and plot: python -m bench.accuracy_extract --out docs"
     )
 
