@@ -122,7 +122,9 @@ def contrast_floor(filled: NDArray[np.float32]) -> NDArray[np.float32]:
     if rows == 0 or cols == 0:
         return np.full((size[1], size[0]), MIN_GAP_M, np.float32)
     blocks = residual[: rows * NOISE_BLOCK_PX, : cols * NOISE_BLOCK_PX].reshape(rows, NOISE_BLOCK_PX, cols, -1)
-    low = np.percentile(blocks.transpose(0, 2, 1, 3).reshape(rows, cols, -1), NOISE_QUANTILE, axis=2)
+    values = blocks.transpose(0, 2, 1, 3).reshape(rows, cols, -1)
+    rank = int(NOISE_QUANTILE / 100.0 * (values.shape[2] - 1))
+    low = np.partition(values, rank, axis=2)[..., rank]  # the quantile, without np.percentile's overhead
     sigma = low.astype(np.float32) * (1.0 / RESIDUAL_QUANTILE_TO_SIGMA)
     return cv2.max(cv2.resize(sigma * NOISE_SIGMAS, size, interpolation=cv2.INTER_LINEAR), MIN_GAP_M)
 
