@@ -165,7 +165,8 @@ def estimate_stray_share(
     folders = _camera_folders(session, steps, camera)
     camera = camera or next(iter(folders))
     camera_in_tcp = _calibration(session, camera)
-    views = {step: _read_views(paths, camera_in_tcp) for step, paths in folders[camera].items()}
+    wanted = {near_step, far_step} if near_step and far_step else set(folders[camera])  # both named: only those
+    views = {step: _read_views(paths, camera_in_tcp) for step, paths in folders[camera].items() if step in wanted}
     uncorrected = {step: [extract(view.capture, 0.0) for view in step_views] for step, step_views in views.items()}
     ranges = {step: _median_range(points) for step, points in uncorrected.items()}
     near_step, far_step = _pick_steps(ranges, near_step, far_step, camera)
