@@ -7,7 +7,9 @@ correction brings the far scan's grid points (the coarse scan, 1-1.4 m) onto it 
 camera's rays. For each trial share the far captures are re-extracted and georeferenced, each point
 is matched to the reference crossing in its direction, and the RMS of the range residuals
 (truncated at RESIDUAL_CAP_M) is minimised: a coarse grid of shares, then golden-section search
-between the best one's neighbours. The reference is extracted first uncorrected, then once more
+between the best one's neighbours. Only far points on bars at least MIN_BAR_PX wide count (with
+the bar diameter known): on thinner bars the extractor's own mixed-pixel bias would be taken for
+stray light. The reference is extracted first uncorrected, then once more
 with the share found (at 0.4 m stray light still moves it by a little) and the search repeated
 around it.
 
