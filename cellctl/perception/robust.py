@@ -41,8 +41,10 @@ NOISE_BLOCK_PX = 16  # the noise is estimated in blocks of this many half-resolu
 NOISE_QUANTILE = 30.0  # ... from this percentile of |z - its 3 x 3 median|, which for Gaussian noise
 RESIDUAL_QUANTILE_TO_SIGMA = 0.268  # ... is this many sigmas (measured on simulated white noise)
 REFINE_PASSES = 1
+SETTLE_PASSES = 1  # further passes for crossings still moving (settle_crossings)
 RETRY_RESIDUAL_PX = 0.5  # ... and its profile centres lie within this (rms) of the fitted bar lines
 STABLE_PX = 0.5  # a refitted crossing (retry_crossings) must move less than this on a second pass
+MAX_ACROSS_WIDTHS = 1.6  # profiles holding more evidence than this many bar widths (bar px + 1.5) hold no single bar
 ACROSS_SAMPLES = 13  # samples on each profile across a bar
 TURNS_DEG = (-20.0, 0.0, 20.0)  # line filters turned this much from each family's direction
 ASSUMED_BAR_TO_PITCH = 0.1  # bar diameter / pitch when the diameter is not given (4 mm / 50 mm ~ 0.08)
@@ -289,17 +291,23 @@ def refine_crossings(
     pitch_px: NDArray[np.float64],
     bar_px: NDArray[np.float64],
     max_residual_px: NDArray[np.float64] | None = None,
+    spacing_px: NDArray[np.float64] | None = None,
+    min_bar_px: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
     """One pass of centre-line fitting: new centres (N, 2), local directions (N, 2 families, 2), valid (N,),
     and the bars' apparent widths in pixels (N, 2 families; the evidence integrated across each bar).
     max_residual_px (N,): stricter, for doubtful crossings: also invalid where the profile centres scatter
     about either fitted line by more (rms) or where a bar is measured on one side of the crossing only.
+    spacing_px (N, 2 families): the distance to the next crossing along each bar where known (inf where
+    not): the profiles along a bar stop short of the next crossing's footprint. min_bar_px (N, 2 families):
+    the least evidence integrated across a bar for a profile to count (default 0.35 bar px).
 
     For each family, profiles across the bar at positions t along it (clear of the other bar's core);
     the evidence-weighted centre of each profile is a point of the bar's centre line; a weighted line
     fit of centre offset against t gives the bar's line near the crossing.
     """
     n = len(centres)
+    height, width = evidence.shape
     lines_point = np.zeros((n, 2, 2))
     lines_dir = np.zeros((n, 2, 2))
     valid = np.ones(n, bool)
@@ -311,7 +319,10 @@ def refine_crossings(
         other = directions[:, 1 - family]
         sine = np.abs(along[:, 0] * other[:, 1] - along[:, 1] * other[:, 0]).clip(0.3, 1.0)
         core = (0.5 * bar_px + 1.5) / sine  # half the other bar's footprint along this bar
-        reach = np.maximum(0.4 * pitch_px, core + 3.0)
+        reach = 0.4 * pitch_px
+        if spacing_px is not None:
+            reach = np.minimum(reach, spacing_px[:, family] - core - 1.5)
+        reach = np.maximum(reach, core + 3.0)
         t = np.sign(positions)[None] * (core[:, None] + np.abs(positions)[None] * (reach - core)[:, None])
         half_width = np.minimum(bar_px + 2.5, 0.35 * pitch_px)
         s = np.linspace(-1.0, 1.0, ACROSS_SAMPLES)[None, :] * half_width[:, None]  # (N, K)
@@ -324,12 +335,26 @@ def refine_crossings(
         weight = profile.sum(axis=2)
         ds = (2.0 * half_width / (ACROSS_SAMPLES - 1))[:, None]
         offset = (profile * s[:, None, :]).sum(axis=2) / np.maximum(weight, 1e-6)
-        ends = np.maximum(profile[:, :, :2].max(axis=2), profile[:, :, -2:].max(axis=2))
-        good = (weight * ds > 0.35 * bar_px[:, None]) & (ends < 0.5)
-        w = good.astype(float)
-        count = w.sum(axis=1)
+        low_end, high_end = profile[:, :, :2].max(axis=2), profile[:, :, -2:].max(axis=2)
+        # a bar crossing a profile integrates to about its width and the blur on both sides (bar px + 1.5,
+        # 0.6-1.1 of it seen); a profile holding far more runs along a bar (a start between bars, turned
+        # a whole step)
+        blurred_bar = bar_px[:, None] + 1.5
+        enough = (weight * ds > 0.35 * bar_px[:, None]) & (weight * ds < MAX_ACROSS_WIDTHS * blurred_bar)
+        if min_bar_px is not None:
+            enough &= weight * ds >= min_bar_px[:, family, None]
+        good = enough & (np.maximum(low_end, high_end) < 0.5)
+        count = good.sum(axis=1)
         valid &= count >= 3
         widths[:, family] = nanmedian_rows(np.where(good, weight * ds, np.nan))
+        # too few clean profiles for a valid fit (the start was off across the bar, or turned, so the bar
+        # touches one end of the profiles): the line through the profiles clear at one end at least still
+        # leads towards the bar (those full at both run along another bar), so a failed crossing's result
+        # is a better start for another pass (retry_crossings)
+        one_sided = enough & (np.minimum(low_end, high_end) < 0.5)
+        rough = (count < 3) & (one_sided.sum(axis=1) > count)
+        w = np.where(rough[:, None], one_sided, good).astype(float)
+        count = w.sum(axis=1)
         # weighted least squares offset = o + m t
         sw = np.maximum(count, 1e-9)
         mean_t = (w * t).sum(1) / sw
@@ -341,18 +366,60 @@ def refine_crossings(
         if max_residual_px is not None:
             residual = np.where(good, offset - intercept[:, None] - slope[:, None] * t, 0.0)
             rms = np.sqrt((residual**2).sum(1) / sw)
-            valid &= (rms <= max_residual_px) & good[:, positions < 0].any(1) & good[:, positions > 0].any(1)
+            # and the bar measured at two places at least on each side of the crossing, as far as that
+            # side lies in the image (a crossing at the border shows its bars on one side only)
+            mid = xy[:, :, ACROSS_SAMPLES // 2]  # (N, T, 2) the profiles' centres
+            in_image = (mid >= 0).all(axis=2) & (mid[..., 0] <= width - 1) & (mid[..., 1] <= height - 1)
+            for side in (positions < 0, positions > 0):
+                wanted = np.minimum(2, in_image[:, side].sum(1))
+                valid &= good[:, side].sum(1) >= wanted
+            valid &= rms <= max_residual_px
         lines_point[:, family] = centres + intercept[:, None] * across
         direction = along + slope[:, None] * across
         lines_dir[:, family] = direction / np.linalg.norm(direction, axis=1, keepdims=True)
     # intersect p_a + x d_a = p_b + y d_b
     d_a, d_b = lines_dir[:, 0], lines_dir[:, 1]
     determinant = d_a[:, 0] * (-d_b[:, 1]) - d_a[:, 1] * (-d_b[:, 0])
-    valid &= np.abs(determinant) > 0.3
+    apart = np.abs(determinant) > 0.3
+    valid &= apart
     rhs = lines_point[:, 1] - lines_point[:, 0]
-    x = (rhs[:, 0] * (-d_b[:, 1]) - rhs[:, 1] * (-d_b[:, 0])) / np.where(valid, determinant, 1.0)
+    x = (rhs[:, 0] * (-d_b[:, 1]) - rhs[:, 1] * (-d_b[:, 0])) / np.where(apart, determinant, 1.0)
     new_centres = lines_point[:, 0] + x[:, None] * d_a
     return new_centres, lines_dir, valid, widths
+
+
+def in_image(points: NDArray[np.float64], shape: tuple[int, ...]) -> NDArray[np.bool_]:
+    """Which points (N, 2) lie on the image's pixel centres' span: a crossing beyond the border, fitted
+    from its bars' ends in the image, is not measured there."""
+    return (points >= 0).all(axis=1) & (points[:, 0] <= shape[1] - 1) & (points[:, 1] <= shape[0] - 1)
+
+
+def settle_crossings(
+    evidence: NDArray[np.float32],
+    candidates: NDArray[np.float64],
+    centres: NDArray[np.float64],
+    directions: NDArray[np.float64],
+    ok: NDArray[np.bool_],
+    pitch_px: NDArray[np.float64],
+    bar_px: NDArray[np.float64],
+    moved_px: NDArray[np.float64],
+) -> None:
+    """Further passes, in place, for the fitted crossings whose last pass moved them by STABLE_PX or
+    more (up to SETTLE_PASSES): a pass moves a crossing only part of the way where its start was a few
+    pixels off, so that two candidates of one crossing would end up pixels apart; a pass that fails
+    (or strays 0.3 pitch from the candidate) leaves the last valid fit."""
+    active = np.flatnonzero(ok & (moved_px >= STABLE_PX))
+    for _ in range(SETTLE_PASSES):
+        if len(active) == 0:
+            return
+        new_centres, new_dirs, valid, _ = refine_crossings(
+            evidence, centres[active], directions[active], pitch_px[active], bar_px[active]
+        )
+        valid &= np.linalg.norm(new_centres - candidates[active], axis=1) < 0.3 * pitch_px[active]
+        valid &= in_image(new_centres, evidence.shape)
+        step = np.linalg.norm(new_centres - centres[active], axis=1)
+        centres[active[valid]], directions[active[valid]] = new_centres[valid], new_dirs[valid]
+        active = active[valid & (step >= STABLE_PX)]
 
 
 def retry_crossings(
@@ -363,38 +430,142 @@ def retry_crossings(
     ok: NDArray[np.bool_],
     pitch_px: NDArray[np.float64],
     bar_px: NDArray[np.float64],
+    first_centres: NDArray[np.float64],
+    first_dirs: NDArray[np.float64],
+    widths_px: NDArray[np.float64],
 ) -> None:
-    """Refit, in place, the crossings whose fit failed, with the bar directions of their nearest fitted
-    neighbour: where a bar leaves the image or perspective turns it, the line filters' best turn can
-    be off by a whole step (20 deg) and the profiles then miss the bar."""
+    """Refit, in place, the crossings whose first fit failed (ok False), from two other starts, at the
+    scale (pitch_px, bar_px: set in place) of their nearest fitted crossing:
+
+    - with the bar directions of their nearest fitted neighbour: where a bar leaves the image or
+      perspective turns it, the line filters' best turn can be off by a whole step (20 deg) and the
+      profiles then miss the bar;
+    - from where their failed fit went (first_centres, first_dirs): a candidate from the half-resolution
+      filters can lie a few pixels off a bar's centre line, or its direction up to half a turn step off
+      it, so that a wide bar touches the ends of the profiles across it: the fit moves towards the bar
+      but too few of its profiles were clean to trust it; another pass from there sees them clean.
+    A refit is accepted only if it is self-consistent (refine_crossings' strict form: profile centres on
+    the fitted lines, each bar measured on both sides), stays put when refitted once more (a fit between
+    crossings or across the wrong bar does not), lies within 0.3 pitch of the candidate and shows bars at
+    least half as strong (evidence integrated across them, widths_px from the first pass) as its nearest
+    fitted crossing does (else, relative to bar_px, as the fitted ones do): faint evidence in a hole
+    (noise, a mixed-pixel trace) is no bar."""
     failed, fitted = np.flatnonzero(~ok), np.flatnonzero(ok)
-    if len(failed) == 0 or len(fitted) == 0:
-        return
-    distance = np.linalg.norm(candidates[failed, None] - centres[None, fitted], axis=2)
-    neighbour = fitted[np.argmin(distance, axis=1)]
-    # only where a family's direction is a turn step off its neighbour's: otherwise the fit failed for another reason
-    agreement = np.abs((directions[failed] * directions[neighbour]).sum(axis=2)).min(axis=1)
-    turned = agreement < math.cos(math.radians(0.5 * (TURNS_DEG[1] - TURNS_DEG[0])))
-    failed, neighbour = failed[turned], neighbour[turned]
     if len(failed) == 0:
         return
+    strength = np.ones(2)
+    if len(fitted):
+        measured = nanmedian_rows((widths_px[fitted] / bar_px[fitted, None]).T)
+        strength = np.where(np.isfinite(measured), measured, 1.0)
+        distance = np.linalg.norm(candidates[failed, None] - centres[None, fitted], axis=2)
+        neighbour = fitted[np.argmin(distance, axis=1)]
+        # the scale of the nearest fitted crossing (in place): a candidate in a hole takes its own from
+        # the background seen there, which shrinks its pitch and bar widths (and with them its profiles)
+        pitch_px[failed], bar_px[failed] = pitch_px[neighbour], bar_px[neighbour]
+    min_bar_px = 0.5 * strength[None, :] * bar_px[:, None]
+    if len(fitted):
+        # as measured at the nearest fitted crossing where it was
+        near_widths = widths_px[neighbour]
+        min_bar_px[failed] = np.where(np.isfinite(near_widths), 0.5 * near_widths, min_bar_px[failed])
+        # only where a family's direction is a turn step off its neighbour's
+        agreement = np.abs((directions[failed] * directions[neighbour]).sum(axis=2)).min(axis=1)
+        turned = agreement < math.cos(math.radians(0.5 * (TURNS_DEG[1] - TURNS_DEG[0])))
+        index = failed[turned]
+        _refit(
+            evidence,
+            candidates,
+            centres,
+            directions,
+            ok,
+            pitch_px,
+            bar_px,
+            index,
+            candidates[index],
+            directions[neighbour[turned]],
+            min_bar_px[index],
+            free_passes=1,
+        )
+    failed = np.flatnonzero(~ok)
+    _refit(
+        evidence,
+        candidates,
+        centres,
+        directions,
+        ok,
+        pitch_px,
+        bar_px,
+        failed,
+        first_centres[failed],
+        first_dirs[failed],
+        min_bar_px[failed],
+        free_passes=3,
+    )
+
+
+def _refit(
+    evidence: NDArray[np.float32],
+    candidates: NDArray[np.float64],
+    centres: NDArray[np.float64],
+    directions: NDArray[np.float64],
+    ok: NDArray[np.bool_],
+    pitch_px: NDArray[np.float64],
+    bar_px: NDArray[np.float64],
+    index: NDArray[np.int64],
+    start_centres: NDArray[np.float64],
+    start_dirs: NDArray[np.float64],
+    min_bar_px: NDArray[np.float64],
+    free_passes: int = 0,
+) -> None:
+    """retry_crossings' refit of the crossings index from the given starts, after up to free_passes
+    unchecked passes (a fit far off converges over a few; they stop once none moves by STABLE_PX);
+    accepted ones in place."""
+    if len(index) == 0:
+        return
+    spacing = spacing_along(centres, start_centres, start_dirs, 0.25 * pitch_px[index])
+    for _ in range(free_passes):
+        moved_to, start_dirs, _, _ = refine_crossings(
+            evidence, start_centres, start_dirs, pitch_px[index], bar_px[index], None, spacing
+        )
+        settled = np.linalg.norm(moved_to - start_centres, axis=1).max() < STABLE_PX
+        start_centres = moved_to
+        if settled:
+            break
     new_centres, new_dirs, valid, _ = refine_crossings(
         evidence,
-        candidates[failed],
-        directions[neighbour],
-        pitch_px[failed],
-        bar_px[failed],
-        np.full(len(failed), RETRY_RESIDUAL_PX),
+        start_centres,
+        start_dirs,
+        pitch_px[index],
+        bar_px[index],
+        np.full(len(index), RETRY_RESIDUAL_PX),
+        spacing,
+        min_bar_px,
     )
-    valid &= np.linalg.norm(new_centres - candidates[failed], axis=1) < 0.3 * pitch_px[failed]
-    # a borrowed direction must lead to a self-consistent fit: refitted with its own directions, the
-    # crossing stays put (a fit between crossings or across the wrong bar does not)
+    valid &= np.linalg.norm(new_centres - candidates[index], axis=1) < 0.3 * pitch_px[index]
+    valid &= in_image(new_centres, evidence.shape)
     again, _, valid_again, _ = refine_crossings(
-        evidence, new_centres, new_dirs, pitch_px[failed], bar_px[failed], np.full(len(failed), 99.0)
+        evidence, new_centres, new_dirs, pitch_px[index], bar_px[index], np.full(len(index), 99.0), spacing, min_bar_px
     )
     valid &= valid_again & (np.linalg.norm(again - new_centres, axis=1) < STABLE_PX)
-    accepted = failed[valid]
+    accepted = index[valid]
     centres[accepted], directions[accepted], ok[accepted] = new_centres[valid], new_dirs[valid], True
+
+
+def spacing_along(
+    points: NDArray[np.float64], centres: NDArray[np.float64], directions: NDArray[np.float64], same_px: NDArray
+) -> NDArray[np.float64]:
+    """(M, 2 families): distance from each of centres (M, 2) to the nearest of points (N, 2) along each of
+    its bar directions (M, 2, 2), i.e. the next crossing on that bar (inf where none); points nearer than
+    same_px (M,) are the same crossing. Seen steeply, the crossings along the foreshortened bars lie far
+    closer than the pitch at their distance (0.4 of it on the far side of a 50 deg view)."""
+    offsets = points[None, :, :] - centres[:, None, :]  # (M, N, 2)
+    spacing = np.full((len(centres), 2), np.inf)
+    for family in range(2):
+        d = directions[:, family]
+        along = np.abs(offsets[..., 0] * d[:, None, 0] + offsets[..., 1] * d[:, None, 1])
+        across = np.abs(offsets[..., 0] * d[:, None, 1] - offsets[..., 1] * d[:, None, 0])
+        on_bar = (along > same_px[:, None]) & (across < 2.0 + 0.2 * along)
+        spacing[:, family] = np.where(on_bar, along, np.inf).min(axis=1, initial=np.inf)
+    return spacing
 
 
 def local_normals(points_m: NDArray, radius_m: float) -> NDArray[np.float64]:
@@ -546,10 +717,12 @@ def extract_robust(
             evidence, centres, local_dirs, pitch_px_c, bar_px_c
         )
         moved = np.linalg.norm(centres_new - candidates, axis=1)
-        ok &= valid_fit & (moved < 0.3 * pitch_px_c)
+        ok &= valid_fit & (moved < 0.3 * pitch_px_c) & in_image(centres_new, evidence.shape)
         centres = np.where(ok[:, None], centres_new, centres)
         local_dirs = np.where(ok[:, None, None], local_dirs_new, local_dirs)
-    retry_crossings(evidence, candidates, centres, local_dirs, ok, pitch_px_c, bar_px_c)
+    first_fit = (centres_new, local_dirs_new, widths_px)
+    settle_crossings(evidence, candidates, centres, local_dirs, ok, pitch_px_c, bar_px_c, moved)
+    retry_crossings(evidence, candidates, centres, local_dirs, ok, pitch_px_c, bar_px_c, *first_fit)
     centres, local_dirs, pitch_px_c, bar_px_c = centres[ok], local_dirs[ok], pitch_px_c[ok], bar_px_c[ok]
     widths_px = widths_px[ok]
     if bar_diameter_m:
@@ -582,6 +755,11 @@ def extract_robust(
             return GridPoints.empty("too few crossings to estimate the pitch", "robust", None, True)
     points_m = front_surface(seen_m, centres, front_dirs, camera, 0.5 * bar_m, pitch_m or 0.05)
     if pitch_m is not None and len(points_m):
+        # two points nearer than 0.4 pitch in space are one crossing (the image merge above is scaled
+        # for the foreshortened direction, so two fits of one crossing along the other bar can pass it):
+        # the stronger stays
+        keep = merge_duplicates(points_m, np.full(len(points_m), 0.4 * pitch_m))
+        points_m, centres = points_m[keep], centres[keep]
         # mesh tolerance: a tenth of the pitch (at least 3 mm, the paper's figure)
         tolerance_m = np.maximum(0.003, 0.1 * pitch_m)
         keep = pitch_plausible(points_m, pitch_m, tolerance_m, min_agreeing=1)
