@@ -44,6 +44,7 @@ REFINE_PASSES = 1
 SETTLE_PASSES = 1  # further passes for crossings still moving (settle_crossings)
 RETRY_RESIDUAL_PX = 0.5  # ... and its profile centres lie within this (rms) of the fitted bar lines
 STABLE_PX = 0.5  # a refitted crossing (retry_crossings) must move less than this on a second pass
+STRADDLE_PX = 4.0  # bars narrower than this lose evidence in 2 x 2 block means when they straddle two blocks
 MAX_ACROSS_WIDTHS = 1.6  # profiles holding more evidence than this many bar widths (bar px + 1.5) hold no single bar
 ACROSS_SAMPLES = 13  # samples on each profile across a bar
 TURNS_DEG = (-20.0, 0.0, 20.0)  # line filters turned this much from each family's direction
@@ -243,6 +244,13 @@ def crossing_candidates(
     away from it are still followed; the best turn is the bar's local direction. Strongest first.
     """
     half = cv2.resize(evidence, (evidence.shape[1] // 2, evidence.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    # 2 x 2 block means lose a bar under STRADDLE_PX wide that straddles two blocks: it averages to w / 4
+    # of a block in each (half its evidence at 2 px) against w / 2 centred, and its line response falls
+    # below the threshold where a centred one passes (thin far bars, the short overhang at the mesh's
+    # edge); undone by that gain (at most 2, clipped at full evidence)
+    straddle_gain = min(2.0, max(1.0, STRADDLE_PX / max(scale.bar_px, 1e-6)))
+    if straddle_gain > 1.0:
+        half = cv2.threshold(cv2.multiply(half, straddle_gain), 1.0, 1.0, cv2.THRESH_TRUNC)[1]
     length = _odd(0.25 * scale.pitch_px)
     # one frame between the two families (they need not be at right angles under perspective)
     skew = (directions[1] - directions[0] - math.pi / 2 + math.pi / 2) % math.pi - math.pi / 2
@@ -260,8 +268,10 @@ def crossing_candidates(
     order = np.argsort(-both[rows, cols])
     rows, cols = rows[order], cols[order]
     local = np.zeros((len(rows), 2, 2))
+    # of equally strong turns (responses saturate on bars wider than a turned filter's sway) the least turned
+    tie_break = 1e-4 * np.abs(np.asarray(TURNS_DEG))[:, None] / max(abs(t) for t in TURNS_DEG)
     for family, direction in enumerate(family_angles):
-        best_turn = np.argmax([pair[family][rows, cols] for pair in pairs], axis=0)
+        best_turn = np.argmax(np.array([pair[family][rows, cols] for pair in pairs]) - tie_break, axis=0)
         angle = direction + np.radians(np.asarray(TURNS_DEG))[best_turn]
         local[:, family] = np.column_stack([np.cos(angle), np.sin(angle)])
     return np.column_stack([2.0 * cols + 0.5, 2.0 * rows + 0.5]), local
