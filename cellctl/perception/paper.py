@@ -8,9 +8,11 @@
 (iv)  depth of each grid point from the original depth image at its pixel;
 (v)   plausibility: keep points whose four nearest neighbours agree with the design pitch to 3 mm.
 
-This is the baseline. Its constants (kernel sizes, Hough votes) are fixed, as in the paper, and were
-chosen on the paper's own set-up (4 mm bars, 0.45 m away); the paper gives none. Where the text
-leaves a choice open, the choice is noted inline.
+This is the baseline, kept honest: where the text leaves a choice open (binarisation, the dilation
+kernel, which image the skeleton is taken of) the choice is the one that works best across the
+paper's own set-ups (Sect. 5, Fig. 9: 0.4-1.4 m, 0-50 degrees, 4 mm bars, 50 mm pitch; measured with
+bench/accuracy_extract.py), and each is noted inline. Nothing of the robust method is used (no
+sub-pixel line fits, amplitude gating, local depth fits or stray light correction).
 """
 
 from __future__ import annotations
@@ -25,8 +27,18 @@ from cellctl.perception.common import GridPoints, back_project, estimate_pitch, 
 GAUSSIAN_KSIZE = 5
 CLOSING_KSIZE = 5
 SOBEL_KSIZE = 3
-DILATE_KSIZE = 15  # merges the two edge bands of a bar: 4 mm bars at 0.45 m are 10 px wide upsampled
-HOUGH_VOTES_FRACTION = 0.2  # of the shorter image side, in the upsampled image
+# (ii) The dilation must join the two edge bands of a bar and bridge the gap the front bar leaves in
+# the back bar's edges at a crossing (about a bar width plus the smoothing's spread), yet stay well
+# below the pitch so neighbouring bars (and bar ends) do not merge. A fixed 15 px, right for 4 mm bars
+# at 0.45 m, merges bar ends into border crossings at 1.2-1.4 m and is too small for the near side
+# of steep views at 0.4 m; so it follows the mesh's image scale: DILATE_PITCH_FRACTION of the design
+# pitch in upsampled pixels (the design pitch is what step (v) uses), at least DILATE_MIN_PX for the
+# smoothing's spread (Fig. 9 views: 0.08 to 0.2 and 5 to 13 px tried, these found the most).
+DILATE_PITCH_FRACTION = 0.12
+DILATE_MIN_PX = 9
+DILATE_FIXED_PX = 15  # without a design pitch (it is estimated only after step iv)
+MESH_DEPTH_PERCENTILE = 25  # the mesh's distance for that scale: its nearer part (steep views span 2:1)
+HOUGH_VOTES_FRACTION = 0.2  # of the shorter image side, in the original image
 PITCH_TOLERANCE_M = 0.003  # Sect. 4 (v)
 
 
@@ -39,13 +51,28 @@ def normalise(depth_m: NDArray[np.float32]) -> NDArray[np.uint8]:
     return np.clip(scaled, 0, 255).astype(np.uint8)
 
 
-def grid_rotation_deg(image: NDArray[np.uint8]) -> float:
-    """(i) The angle that aligns the grid with the image axes: skeleton, Hough lines, deviation from 0/90 deg."""
+def mesh_binary(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """(i) The binary image: Otsu's threshold over the measured pixels (0 = no measurement left out).
+
+    With the unmeasured pixels in the histogram Otsu splits them from everything else and the wall
+    joins the mesh: the skeleton is then slow (0.7 s) and its Hough lines can miss the grid (a 6
+    degree rotation estimated for an aligned grid at 1 m, 40 degrees)."""
+    measured = image[image > 0]
+    if measured.size == 0:
+        return np.zeros_like(image)
+    threshold, _ = cv2.threshold(measured.reshape(1, -1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return np.where(image > threshold, 255, 0).astype(np.uint8)
+
+
+def grid_rotation_deg(binary: NDArray[np.uint8]) -> float:
+    """(i) The angle that aligns the grid with the image axes: skeleton, Hough lines, deviation from 0/90 deg.
+
+    The text skeletonises "the binary image of the original image": the original resolution, which is
+    also four times quicker than the upsampled one; the angle is the same for both."""
     from skimage.morphology import skeletonize
 
-    _, binary = cv2.threshold(image, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     skeleton = skeletonize(binary > 0).astype(np.uint8) * 255
-    votes = max(20, int(HOUGH_VOTES_FRACTION * min(image.shape)))
+    votes = max(20, int(HOUGH_VOTES_FRACTION * min(binary.shape)))
     lines = cv2.HoughLines(skeleton, 1, np.pi / 360, votes)
     if lines is None:
         return 0.0
@@ -54,16 +81,36 @@ def grid_rotation_deg(image: NDArray[np.uint8]) -> float:
     return float(np.median(deviation[:50]))  # HoughLines returns the strongest lines first
 
 
-def line_areas(image: NDArray[np.uint8], axis: int) -> NDArray[np.uint8]:
-    """(ii) Line areas of one direction: Sobel derivative across the lines, binarise (Otsu), dilate.
+def line_areas(image: NDArray[np.uint8], axis: int, dilate_px: int) -> NDArray[np.uint8]:
+    """(ii) Line areas of one direction: Sobel derivative across the lines, binarise, dilate.
 
     axis=0: horizontal lines (derivative along y); axis=1: vertical lines (derivative along x).
-    """
-    dx, dy = (0, 1) if axis == 0 else (1, 0)
-    sobel = np.abs(cv2.Sobel(image, cv2.CV_32F, dx, dy, ksize=SOBEL_KSIZE))
-    gradient = cv2.normalize(sobel, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)  # to [0, 255] like the image
+    Binarised: Otsu's threshold on the derivative (scaled to [0, 255] like the image), and only where
+    it is the larger of the two Sobel outputs, i.e. where the edge runs nearer this direction than the
+    other. Otsu alone also keeps the derivative across the other family where its bars are tilted (in
+    perspective the rows of a mesh seen at 30-50 degrees tilt by up to 27 degrees at the image's top
+    and bottom, beyond the +-10 degrees the text asks for): the dilated strips then join neighbouring
+    crossings into one blob, which lost half the crossings at 40-50 degrees."""
+    across = np.abs(cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=SOBEL_KSIZE))
+    along = np.abs(cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=SOBEL_KSIZE))
+    if axis == 1:
+        across, along = along, across
+    gradient = cv2.normalize(across, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
     _, binary = cv2.threshold(gradient, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    return cv2.dilate(binary, np.ones((DILATE_KSIZE, DILATE_KSIZE), np.uint8))
+    binary[across <= along] = 0
+    return cv2.dilate(binary, np.ones((dilate_px, dilate_px), np.uint8))
+
+
+def dilate_px(
+    depth_m: NDArray[np.float32], binary: NDArray[np.uint8], camera: CameraModel, pitch_m: float | None
+) -> int:
+    """(ii) The dilation kernel (odd, upsampled pixels) for the mesh's image scale; see DILATE_PITCH_FRACTION."""
+    on_mesh = depth_m[(binary > 0) & np.isfinite(depth_m)]
+    if pitch_m is None or on_mesh.size == 0:
+        return DILATE_FIXED_PX
+    distance_m = float(np.percentile(on_mesh, MESH_DEPTH_PERCENTILE))
+    pitch_px = 2.0 * camera.fx * pitch_m / max(distance_m, 1e-3)
+    return max(DILATE_MIN_PX, int(round(DILATE_PITCH_FRACTION * pitch_px)) | 1)
 
 
 def blob_centroids(mask: NDArray[np.uint8]) -> NDArray[np.float64]:
@@ -83,14 +130,16 @@ def extract_paper(depth_m: NDArray[np.float32], camera: CameraModel, pitch_m: fl
     normalised = normalise(depth_m)
     height, width = normalised.shape
     upsampled = cv2.resize(normalised, (2 * width, 2 * height), interpolation=cv2.INTER_LINEAR)
-    angle_deg = grid_rotation_deg(upsampled)
+    binary = mesh_binary(normalised)
+    angle_deg = grid_rotation_deg(binary)
     centre = (upsampled.shape[1] / 2.0, upsampled.shape[0] / 2.0)
     rotation = cv2.getRotationMatrix2D(centre, angle_deg, 1.0)
     aligned = cv2.warpAffine(upsampled, rotation, upsampled.shape[::-1], flags=cv2.INTER_LINEAR, borderValue=0)
     smoothed = cv2.GaussianBlur(aligned, (GAUSSIAN_KSIZE, GAUSSIAN_KSIZE), 0)
     closed = cv2.morphologyEx(smoothed, cv2.MORPH_CLOSE, np.ones((CLOSING_KSIZE, CLOSING_KSIZE), np.uint8))
     # (ii) line areas, (iii) conjunction and blob centroids
-    grid_areas = cv2.bitwise_and(line_areas(closed, 0), line_areas(closed, 1))
+    kernel_px = dilate_px(depth_m, binary, camera, pitch_m)
+    grid_areas = cv2.bitwise_and(line_areas(closed, 0, kernel_px), line_areas(closed, 1, kernel_px))
     centroids_aligned = blob_centroids(grid_areas)
     if len(centroids_aligned) == 0:
         return GridPoints.empty("no grid crossings found", "paper", pitch_m, pitch_m is None)
@@ -118,7 +167,7 @@ def extract_paper(depth_m: NDArray[np.float32], camera: CameraModel, pitch_m: fl
         keep = pitch_plausible(points_m, pitch_m, PITCH_TOLERANCE_M, min_agreeing=1)
         points_m, pixels = points_m[keep], pixels[keep]
     result = GridPoints(points_m, pixels, pitch_m, estimated, None, "paper")
-    result.diagnostics = {"rotation_deg": angle_deg, "blobs": len(centroids_aligned)}
+    result.diagnostics = {"rotation_deg": angle_deg, "blobs": len(centroids_aligned), "dilate_px": kernel_px}
     if len(points_m) == 0:
         result.reason = "no grid crossing passed the pitch check"
     return result
