@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellctl.formats import CameraModel
-from cellctl.perception.common import GridPoints, back_project, estimate_pitch, pitch_plausible
+from cellctl.perception.common import GridPoints, back_project, estimate_pitch, nearest, pitch_plausible
 
 GAUSSIAN_KSIZE = 5
 CLOSING_KSIZE = 5
@@ -40,6 +40,32 @@ DILATE_FIXED_PX = 15  # without a design pitch (it is estimated only after step 
 MESH_DEPTH_PERCENTILE = 25  # the mesh's distance for that scale: its nearer part (steep views span 2:1)
 HOUGH_VOTES_FRACTION = 0.2  # of the shorter image side, in the original image
 PITCH_TOLERANCE_M = 0.003  # Sect. 4 (v)
+# (v) No two crossings of the planned grid lie nearer than the pitch: of two points nearer than this
+# share of it the one with fewer (then worse-fitting) neighbours at the pitch is implausible. This
+# takes out bar-end blobs (0.4 pitch past the border crossings, where the bars overhang) and a
+# crossing split into two blobs, both of which the one-neighbour check keeps (bar ends have each
+# other at the pitch along the border). Not pitch - 3 mm: at 40-50 degrees real neighbours come out
+# 45 mm apart at 1 m; 0.6 and 0.7 tried, 0.7 took out more and lost no more crossings.
+CONFLICT_PITCH_FRACTION = 0.7
+
+
+def plausible_on_grid(points_m: NDArray[np.float64], pitch_m: float, tolerance_m: float) -> NDArray[np.bool_]:
+    """(v) Which points are plausible crossings of the planned grid: at least one of the four nearest
+    neighbours at the pitch to within the tolerance, and no point nearer than CONFLICT_PITCH_FRACTION
+    of the pitch that is the better crossing (more neighbours at the pitch, then a closer fit)."""
+    distances, indices = nearest(points_m, 5)
+    distances, indices = distances[:, 1:], indices[:, 1:]
+    agree = np.abs(distances - pitch_m) <= tolerance_m
+    count = agree.sum(axis=1)
+    misfit = np.where(agree, np.abs(distances - pitch_m), 0.0).sum(axis=1)
+    accepted = np.zeros(len(points_m), bool)
+    for i in np.lexsort((misfit, -count)):  # the best crossings first
+        rivals = indices[i][distances[i] < CONFLICT_PITCH_FRACTION * pitch_m]
+        accepted[i] = count[i] > 0 and not accepted[rivals].any()
+    # the one-neighbour check again among the survivors (a neighbour may have been the rival dropped)
+    kept = np.flatnonzero(accepted)
+    accepted[kept] = pitch_plausible(points_m[kept], pitch_m, tolerance_m, min_agreeing=1)
+    return accepted
 
 
 def normalise(depth_m: NDArray[np.float32]) -> NDArray[np.uint8]:
@@ -148,6 +174,9 @@ def extract_paper(depth_m: NDArray[np.float32], camera: CameraModel, pitch_m: fl
     centroids_up = centroids_aligned @ inverse[:, :2].T + inverse[:, 2]
     pixels = (centroids_up + 0.5) / 2.0 - 0.5
     # (iv) depth from the original image at the grid point's pixel
+    # The pixel the centroid falls in (the text's "at the identified grid point locations"). The front-most
+    # of the four pixels around it was tried: at 1.4 m it finds the 1-2 px crossing more often, but at
+    # 40-50 degrees mixed pixels at the bars' edges read nearer than the bars and it lost crossings.
     columns = np.round(pixels[:, 0]).astype(int)
     rows = np.round(pixels[:, 1]).astype(int)
     inside = (columns >= 0) & (columns < width) & (rows >= 0) & (rows < height)
@@ -157,14 +186,15 @@ def extract_paper(depth_m: NDArray[np.float32], camera: CameraModel, pitch_m: fl
     pixels, z_m = pixels[measured], z_m[measured]
     points_m = back_project(pixels, z_m, camera)
     # (v) plausibility against the design pitch. The text does not say how many of the four neighbours
-    # must agree; requiring all four would drop every border point, so one agreeing neighbour suffices.
+    # must agree; requiring all four would drop every border point, so one agreeing neighbour suffices,
+    # and of two points too near to both be crossings the worse is dropped (plausible_on_grid).
     estimated = pitch_m is None
     if estimated:
         pitch_m = estimate_pitch(points_m)
         if pitch_m is None:  # fewer than four crossings: no grid to check them against
             return GridPoints.empty("too few crossings to estimate the pitch", "paper", None, True)
     if pitch_m is not None and len(points_m):
-        keep = pitch_plausible(points_m, pitch_m, PITCH_TOLERANCE_M, min_agreeing=1)
+        keep = plausible_on_grid(points_m, pitch_m, PITCH_TOLERANCE_M)
         points_m, pixels = points_m[keep], pixels[keep]
     result = GridPoints(points_m, pixels, pitch_m, estimated, None, "paper")
     result.diagnostics = {"rotation_deg": angle_deg, "blobs": len(centroids_aligned), "dilate_px": kernel_px}
