@@ -14,7 +14,7 @@ import pytest
 
 from bench.accuracy_extract import ANGLES_DEG, DISTANCES_M, PITCH_M, paper_scene, render_view
 from cellctl.perception import extract_grid_points
-from cellctl.perception.paper import grid_rotation_deg, line_areas, mesh_binary, normalise
+from cellctl.perception.paper import grid_rotation_deg, line_areas, mesh_binary, normalise, plausible_on_grid
 from cellctl.perception.scoring import score
 from drivers.sim.optics import helios_camera_model
 
@@ -79,3 +79,31 @@ def test_rotation_within_ten_degrees_is_estimated_and_undone(roll_deg):
     grid = extract_grid_points(depth, CAMERA, PITCH_M, "paper")
     result = score(grid.points_m, crossings, inside)
     assert result.found >= 0.95 * inside.sum(), f"{result.found} of {inside.sum()}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("distance_m, angle_deg", [(0.6, 0), (0.8, 10), (0.8, 50)])
+def test_bar_end_blobs_and_split_crossings_do_not_pass_the_pitch_check(distance_m, angle_deg):
+    """The bars overhang the outermost crossings by 20 mm; their ends make blobs 0.4 pitch past the
+    border crossings, each at the pitch from the next along the border (before: 20, 12 and 21 false)."""
+    view = fig9_view(distance_m, angle_deg)
+    _, result = paper_score(view)
+    assert result.false <= 0.02 * result.extracted, f"{result.false} of {result.extracted}"
+    assert result.found >= 0.95 * result.visible, f"{result.found} of {result.visible}"
+
+
+def test_plausibility_drops_the_worse_of_two_points_too_near_to_both_be_crossings():
+    """A 6 x 5 grid at 50 mm with a bar-end point 20 mm past every border crossing of one side, a
+    crossing found twice 4 mm apart and a stray point: exactly the grid (one of the pair) survives."""
+    pitch, tolerance = 0.05, 0.003
+    i, j = np.meshgrid(np.arange(6), np.arange(5), indexing="ij")
+    grid = np.column_stack([pitch * i.ravel(), pitch * j.ravel(), np.full(i.size, 1.0)])
+    bar_ends = grid[grid[:, 0] == 0] - [0.02, 0, 0]
+    twin = grid[14] + [0.004, 0.0, 0.0]
+    stray = np.array([[0.11, 0.31, 1.0]])
+    points = np.vstack([grid, bar_ends, twin, stray])
+    keep = plausible_on_grid(points, pitch, tolerance)
+    assert keep[: len(grid)].sum() + keep[len(grid) + len(bar_ends)] == len(grid)
+    assert keep[: len(grid)][np.arange(len(grid)) != 14].all(), "every other crossing stays"
+    assert not keep[len(grid) : len(grid) + len(bar_ends)].any(), "bar ends go"
+    assert not keep[-1], "the stray point has no neighbour at the pitch"
