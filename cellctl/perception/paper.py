@@ -47,12 +47,19 @@ PITCH_TOLERANCE_M = 0.003  # Sect. 4 (v)
 # other at the pitch along the border). Not pitch - 3 mm: at 40-50 degrees real neighbours come out
 # 45 mm apart at 1 m; 0.6 and 0.7 tried, 0.7 took out more and lost no more crossings.
 CONFLICT_PITCH_FRACTION = 0.7
+# (v) How many of the four nearest neighbours must be at the pitch (the text does not say): all four
+# would drop every border crossing; every crossing of a planned grid, corners included, has two. One
+# kept bar ends whose mixed-pixel depth happens to put one neighbour at the pitch (Fig. 9 views, one
+# vs two: found up to 1 m 96.8 vs 95.2 %, false 4.2 vs 2.1 %, and with two no view has fewer found
+# or, but for two, more false points than with the fixed-constant method before).
+MIN_AGREEING_NEIGHBOURS = 2
 
 
 def plausible_on_grid(points_m: NDArray[np.float64], pitch_m: float, tolerance_m: float) -> NDArray[np.bool_]:
-    """(v) Which points are plausible crossings of the planned grid: at least one of the four nearest
-    neighbours at the pitch to within the tolerance, and no point nearer than CONFLICT_PITCH_FRACTION
-    of the pitch that is the better crossing (more neighbours at the pitch, then a closer fit)."""
+    """(v) Which points are plausible crossings of the planned grid: no point nearer than
+    CONFLICT_PITCH_FRACTION of the pitch that is the better crossing (more of its four nearest
+    neighbours at the pitch to within the tolerance, then a closer fit), and then, among those left,
+    MIN_AGREEING_NEIGHBOURS of the four nearest at the pitch."""
     distances, indices = nearest(points_m, 5)
     distances, indices = distances[:, 1:], indices[:, 1:]
     agree = np.abs(distances - pitch_m) <= tolerance_m
@@ -62,9 +69,9 @@ def plausible_on_grid(points_m: NDArray[np.float64], pitch_m: float, tolerance_m
     for i in np.lexsort((misfit, -count)):  # the best crossings first
         rivals = indices[i][distances[i] < CONFLICT_PITCH_FRACTION * pitch_m]
         accepted[i] = count[i] > 0 and not accepted[rivals].any()
-    # the one-neighbour check again among the survivors (a neighbour may have been the rival dropped)
+    # the neighbour check among the survivors (a neighbour may have been a rival dropped)
     kept = np.flatnonzero(accepted)
-    accepted[kept] = pitch_plausible(points_m[kept], pitch_m, tolerance_m, min_agreeing=1)
+    accepted[kept] = pitch_plausible(points_m[kept], pitch_m, tolerance_m, min_agreeing=MIN_AGREEING_NEIGHBOURS)
     return accepted
 
 
@@ -185,9 +192,8 @@ def extract_paper(depth_m: NDArray[np.float32], camera: CameraModel, pitch_m: fl
     measured = np.isfinite(z_m)
     pixels, z_m = pixels[measured], z_m[measured]
     points_m = back_project(pixels, z_m, camera)
-    # (v) plausibility against the design pitch. The text does not say how many of the four neighbours
-    # must agree; requiring all four would drop every border point, so one agreeing neighbour suffices,
-    # and of two points too near to both be crossings the worse is dropped (plausible_on_grid).
+    # (v) plausibility against the design pitch: two of the four nearest neighbours at the pitch, and of
+    # two points too near to both be crossings the worse is dropped (plausible_on_grid)
     estimated = pitch_m is None
     if estimated:
         pitch_m = estimate_pitch(points_m)
