@@ -318,75 +318,70 @@ def refine_crossings(
     """
     n = len(centres)
     height, width = evidence.shape
-    lines_point = np.zeros((n, 2, 2))
-    lines_dir = np.zeros((n, 2, 2))
-    valid = np.ones(n, bool)
-    widths = np.full((n, 2), np.nan)
     positions = np.linspace(-1.0, 1.0, 8)  # times reach, both sides
-    for family in range(2):
-        along = directions[:, family]
-        across = _perp(along)
-        other = directions[:, 1 - family]
-        sine = np.abs(along[:, 0] * other[:, 1] - along[:, 1] * other[:, 0]).clip(0.3, 1.0)
-        core = (0.5 * bar_px + 1.5) / sine  # half the other bar's footprint along this bar
-        reach = 0.4 * pitch_px
-        if spacing_px is not None:
-            reach = np.minimum(reach, spacing_px[:, family] - core - 1.5)
-        reach = np.maximum(reach, core + 3.0)
-        t = np.sign(positions)[None] * (core[:, None] + np.abs(positions)[None] * (reach - core)[:, None])
-        half_width = np.minimum(bar_px + 2.5, 0.35 * pitch_px)
-        s = np.linspace(-1.0, 1.0, ACROSS_SAMPLES)[None, :] * half_width[:, None]  # (N, K)
-        xy = (
-            centres[:, None, None, :]
-            + t[:, :, None, None] * along[:, None, None, :]
-            + s[:, None, :, None] * across[:, None, None, :]
-        )
-        profile = _sample(evidence, xy)  # (N, T, K)
-        weight = profile.sum(axis=2)
-        ds = (2.0 * half_width / (ACROSS_SAMPLES - 1))[:, None]
-        offset = (profile * s[:, None, :]).sum(axis=2) / np.maximum(weight, 1e-6)
-        low_end, high_end = profile[:, :, :2].max(axis=2), profile[:, :, -2:].max(axis=2)
-        # a bar crossing a profile integrates to about its width and the blur on both sides (bar px + 1.5,
-        # 0.6-1.1 of it seen); a profile holding far more runs along a bar (a start between bars, turned
-        # a whole step)
-        blurred_bar = bar_px[:, None] + 1.5
-        enough = (weight * ds > 0.35 * bar_px[:, None]) & (weight * ds < MAX_ACROSS_WIDTHS * blurred_bar)
-        if min_bar_px is not None:
-            enough &= weight * ds >= min_bar_px[:, family, None]
-        good = enough & (np.maximum(low_end, high_end) < 0.5)
-        count = good.sum(axis=1)
-        valid &= count >= 3
-        widths[:, family] = nanmedian_rows(np.where(good, weight * ds, np.nan))
-        # too few clean profiles for a valid fit (the start was off across the bar, or turned, so the bar
-        # touches one end of the profiles): the line through the profiles clear at one end at least still
-        # leads towards the bar (those full at both run along another bar), so a failed crossing's result
-        # is a better start for another pass (retry_crossings)
-        one_sided = enough & (np.minimum(low_end, high_end) < 0.5)
-        rough = (count < 3) & (one_sided.sum(axis=1) > count)
-        w = np.where(rough[:, None], one_sided, good).astype(float)
-        count = w.sum(axis=1)
-        # weighted least squares offset = o + m t
-        sw = np.maximum(count, 1e-9)
-        mean_t = (w * t).sum(1) / sw
-        mean_o = (w * offset).sum(1) / sw
-        var_t = (w * (t - mean_t[:, None]) ** 2).sum(1)
-        cov = (w * (t - mean_t[:, None]) * (offset - mean_o[:, None])).sum(1)
-        slope = np.where(var_t > 1e-6, cov / np.maximum(var_t, 1e-6), 0.0)
-        intercept = mean_o - slope * mean_t
-        if max_residual_px is not None:
-            residual = np.where(good, offset - intercept[:, None] - slope[:, None] * t, 0.0)
-            rms = np.sqrt((residual**2).sum(1) / sw)
-            # and the bar measured at two places at least on each side of the crossing, as far as that
-            # side lies in the image (a crossing at the border shows its bars on one side only)
-            mid = xy[:, :, ACROSS_SAMPLES // 2]  # (N, T, 2) the profiles' centres
-            in_image = (mid >= 0).all(axis=2) & (mid[..., 0] <= width - 1) & (mid[..., 1] <= height - 1)
-            for side in (positions < 0, positions > 0):
-                wanted = np.minimum(2, in_image[:, side].sum(1))
-                valid &= good[:, side].sum(1) >= wanted
-            valid &= rms <= max_residual_px
-        lines_point[:, family] = centres + intercept[:, None] * across
-        direction = along + slope[:, None] * across
-        lines_dir[:, family] = direction / np.linalg.norm(direction, axis=1, keepdims=True)
+    # both families at once: axis 1 is the family
+    along = directions  # (N, 2, 2)
+    across = _perp(along)
+    other = directions[:, ::-1]
+    sine = np.abs(along[..., 0] * other[..., 1] - along[..., 1] * other[..., 0]).clip(0.3, 1.0)  # (N, 2)
+    core = (0.5 * bar_px[:, None] + 1.5) / sine  # half the other bar's footprint along this bar
+    reach = np.repeat(0.4 * pitch_px[:, None], 2, axis=1)
+    if spacing_px is not None:
+        reach = np.minimum(reach, spacing_px - core - 1.5)
+    reach = np.maximum(reach, core + 3.0)
+    t = np.sign(positions) * (core[..., None] + np.abs(positions) * (reach - core)[..., None])  # (N, 2, T)
+    half_width = np.minimum(bar_px + 2.5, 0.35 * pitch_px)
+    s = np.linspace(-1.0, 1.0, ACROSS_SAMPLES)[None, :] * half_width[:, None]  # (N, K)
+    xy = (
+        centres[:, None, None, None, :]
+        + t[..., None, None] * along[:, :, None, None, :]
+        + s[:, None, None, :, None] * across[:, :, None, None, :]
+    )  # (N, 2, T, K, 2)
+    profile = _sample(evidence, xy)  # (N, 2, T, K)
+    weight = profile.sum(axis=3)
+    ds = (2.0 * half_width / (ACROSS_SAMPLES - 1))[:, None, None]
+    offset = (profile * s[:, None, None, :]).sum(axis=3) / np.maximum(weight, 1e-6)
+    low_end, high_end = profile[..., :2].max(axis=3), profile[..., -2:].max(axis=3)
+    # a bar crossing a profile integrates to about its width and the blur on both sides (bar px + 1.5,
+    # 0.6-1.1 of it seen); a profile holding far more runs along a bar (a start between bars, turned
+    # a whole step)
+    integral = weight * ds
+    enough = (integral > 0.35 * bar_px[:, None, None]) & (integral < MAX_ACROSS_WIDTHS * (bar_px[:, None, None] + 1.5))
+    if min_bar_px is not None:
+        enough &= integral >= min_bar_px[..., None]
+    good = enough & (np.maximum(low_end, high_end) < 0.5)
+    count = good.sum(axis=2)  # (N, 2)
+    valid = (count >= 3).all(axis=1)
+    widths = nanmedian_rows(np.where(good, integral, np.nan).reshape(2 * n, -1)).reshape(n, 2)
+    # too few clean profiles for a valid fit (the start was off across the bar, or turned, so the bar
+    # touches one end of the profiles): the line through the profiles clear at one end at least still
+    # leads towards the bar (those full at both run along another bar), so a failed crossing's result
+    # is a better start for another pass (retry_crossings)
+    one_sided = enough & (np.minimum(low_end, high_end) < 0.5)
+    rough = (count < 3) & (one_sided.sum(axis=2) > count)
+    w = np.where(rough[..., None], one_sided, good).astype(float)
+    # weighted least squares offset = o + m t
+    sw = np.maximum(w.sum(axis=2), 1e-9)
+    mean_t = (w * t).sum(2) / sw
+    mean_o = (w * offset).sum(2) / sw
+    var_t = (w * (t - mean_t[..., None]) ** 2).sum(2)
+    cov = (w * (t - mean_t[..., None]) * (offset - mean_o[..., None])).sum(2)
+    slope = np.where(var_t > 1e-6, cov / np.maximum(var_t, 1e-6), 0.0)
+    intercept = mean_o - slope * mean_t
+    if max_residual_px is not None:
+        residual = np.where(good, offset - intercept[..., None] - slope[..., None] * t, 0.0)
+        rms = np.sqrt((residual**2).sum(2) / sw)
+        # and the bar measured at two places at least on each side of the crossing, as far as that
+        # side lies in the image (a crossing at the border shows its bars on one side only)
+        mid = xy[:, :, :, ACROSS_SAMPLES // 2]  # (N, 2, T, 2) the profiles' centres
+        in_image = (mid >= 0).all(axis=3) & (mid[..., 0] <= width - 1) & (mid[..., 1] <= height - 1)
+        for side in (positions < 0, positions > 0):
+            wanted = np.minimum(2, in_image[..., side].sum(2))
+            valid &= (good[..., side].sum(2) >= wanted).all(axis=1)
+        valid &= (rms <= max_residual_px[:, None]).all(axis=1)
+    lines_point = centres[:, None, :] + intercept[..., None] * across
+    direction = along + slope[..., None] * across
+    lines_dir = direction / np.linalg.norm(direction, axis=2, keepdims=True)
     # intersect p_a + x d_a = p_b + y d_b
     d_a, d_b = lines_dir[:, 0], lines_dir[:, 1]
     determinant = d_a[:, 0] * (-d_b[:, 1]) - d_a[:, 1] * (-d_b[:, 0])
