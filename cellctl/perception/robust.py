@@ -45,6 +45,7 @@ SETTLE_PASSES = 1  # further passes for crossings still moving (settle_crossings
 RETRY_RESIDUAL_PX = 0.5  # ... and its profile centres lie within this (rms) of the fitted bar lines
 STABLE_PX = 0.5  # a refitted crossing (retry_crossings) must move less than this on a second pass
 STRADDLE_PX = 4.0  # bars narrower than this lose evidence in 2 x 2 block means when they straddle two blocks
+SAME_BAR_SHARE = 0.5  # the two bars of a crossing integrate to at least this share of each other's evidence
 MAX_ACROSS_WIDTHS = 1.6  # profiles holding more evidence than this many bar widths (bar px + 1.5) hold no single bar
 ACROSS_SAMPLES = 13  # samples on each profile across a bar
 TURNS_DEG = (-20.0, 0.0, 20.0)  # line filters turned this much from each family's direction
@@ -353,6 +354,9 @@ def refine_crossings(
     count = good.sum(axis=2)  # (N, 2)
     valid = (count >= 3).all(axis=1)
     widths = nanmedian_rows(np.where(good, integral, np.nan).reshape(2 * n, -1)).reshape(n, 2)
+    # a mesh's two bars at a crossing are of one diameter (or near it): a family whose profiles hold less
+    # than SAME_BAR_SHARE of the other's evidence holds no bar (a faint trace in a hole)
+    valid &= ~(widths.min(axis=1) < SAME_BAR_SHARE * widths.max(axis=1))
     # too few clean profiles for a valid fit (the start was off across the bar, or turned, so the bar
     # touches one end of the profiles): the line through the profiles clear at one end at least still
     # leads towards the bar (those full at both run along another bar), so a failed crossing's result
