@@ -24,7 +24,11 @@ from numpy.typing import NDArray
 from cellctl.formats import CameraModel
 from cellctl.perception.common import GridPoints, back_project, estimate_pitch, nearest, pitch_plausible
 
+# (i) Smoothing: 5 px (upsampled) for the thin bars of far views; near views smooth more, GAUSSIAN_PITCH_FRACTION
+# of the pitch in upsampled pixels (7-9 px at 0.4 m): the wider bars' staircase edges and holes then
+# no longer split crossings (0.4 m, 50 degrees: 34 -> 60 of 80 found; a fixed 7 or 9 loses at 1.4 m).
 GAUSSIAN_KSIZE = 5
+GAUSSIAN_PITCH_FRACTION = 0.04
 CLOSING_KSIZE = 5
 SOBEL_KSIZE = 3
 # (ii) The dilation must join the two edge bands of a bar and bridge the gap the front bar leaves in
@@ -134,16 +138,23 @@ def line_areas(image: NDArray[np.uint8], axis: int, dilate_px: int) -> NDArray[n
     return cv2.dilate(binary, np.ones((dilate_px, dilate_px), np.uint8))
 
 
-def dilate_px(
+def mesh_pitch_px(
     depth_m: NDArray[np.float32], binary: NDArray[np.uint8], camera: CameraModel, pitch_m: float | None
-) -> int:
-    """(ii) The dilation kernel (odd, upsampled pixels) for the mesh's image scale; see DILATE_PITCH_FRACTION."""
+) -> float | None:
+    """The design pitch in upsampled pixels at the mesh's distance (MESH_DEPTH_PERCENTILE of the depths
+    under the binary image's foreground), or None without a design pitch."""
     on_mesh = depth_m[(binary > 0) & np.isfinite(depth_m)]
     if pitch_m is None or on_mesh.size == 0:
-        return DILATE_FIXED_PX
+        return None
     distance_m = float(np.percentile(on_mesh, MESH_DEPTH_PERCENTILE))
-    pitch_px = 2.0 * camera.fx * pitch_m / max(distance_m, 1e-3)
-    return max(DILATE_MIN_PX, int(round(DILATE_PITCH_FRACTION * pitch_px)) | 1)
+    return 2.0 * camera.fx * pitch_m / max(distance_m, 1e-3)
+
+
+def scaled_ksize(pitch_px: float | None, fraction: float, minimum: int, fixed: int) -> int:
+    """An odd kernel size: fraction of the pitch in pixels, at least minimum; fixed without a pitch."""
+    if pitch_px is None:
+        return fixed
+    return max(minimum, int(round(fraction * pitch_px)) | 1)
 
 
 def blob_centroids(mask: NDArray[np.uint8]) -> NDArray[np.float64]:
@@ -168,10 +179,12 @@ def extract_paper(depth_m: NDArray[np.float32], camera: CameraModel, pitch_m: fl
     centre = (upsampled.shape[1] / 2.0, upsampled.shape[0] / 2.0)
     rotation = cv2.getRotationMatrix2D(centre, angle_deg, 1.0)
     aligned = cv2.warpAffine(upsampled, rotation, upsampled.shape[::-1], flags=cv2.INTER_LINEAR, borderValue=0)
-    smoothed = cv2.GaussianBlur(aligned, (GAUSSIAN_KSIZE, GAUSSIAN_KSIZE), 0)
+    pitch_px = mesh_pitch_px(depth_m, binary, camera, pitch_m)
+    gaussian_px = scaled_ksize(pitch_px, GAUSSIAN_PITCH_FRACTION, GAUSSIAN_KSIZE, GAUSSIAN_KSIZE)
+    smoothed = cv2.GaussianBlur(aligned, (gaussian_px, gaussian_px), 0)
     closed = cv2.morphologyEx(smoothed, cv2.MORPH_CLOSE, np.ones((CLOSING_KSIZE, CLOSING_KSIZE), np.uint8))
     # (ii) line areas, (iii) conjunction and blob centroids
-    kernel_px = dilate_px(depth_m, binary, camera, pitch_m)
+    kernel_px = scaled_ksize(pitch_px, DILATE_PITCH_FRACTION, DILATE_MIN_PX, DILATE_FIXED_PX)
     grid_areas = cv2.bitwise_and(line_areas(closed, 0, kernel_px), line_areas(closed, 1, kernel_px))
     centroids_aligned = blob_centroids(grid_areas)
     if len(centroids_aligned) == 0:
@@ -203,7 +216,12 @@ def extract_paper(depth_m: NDArray[np.float32], camera: CameraModel, pitch_m: fl
         keep = plausible_on_grid(points_m, pitch_m, PITCH_TOLERANCE_M)
         points_m, pixels = points_m[keep], pixels[keep]
     result = GridPoints(points_m, pixels, pitch_m, estimated, None, "paper")
-    result.diagnostics = {"rotation_deg": angle_deg, "blobs": len(centroids_aligned), "dilate_px": kernel_px}
+    result.diagnostics = {
+        "rotation_deg": angle_deg,
+        "blobs": len(centroids_aligned),
+        "dilate_px": kernel_px,
+        "gaussian_px": gaussian_px,
+    }
     if len(points_m) == 0:
         result.reason = "no grid crossing passed the pitch check"
     return result
