@@ -8,11 +8,14 @@
 (iv)  depth of each grid point from the original depth image at its pixel;
 (v)   plausibility: keep points whose four nearest neighbours agree with the design pitch to 3 mm.
 
-This is the baseline, kept honest: where the text leaves a choice open (binarisation, the dilation
-kernel, which image the skeleton is taken of) the choice is the one that works best across the
-paper's own set-ups (Sect. 5, Fig. 9: 0.4-1.4 m, 0-50 degrees, 4 mm bars, 50 mm pitch; measured with
-bench/accuracy_extract.py), and each is noted inline. Nothing of the robust method is used (no
-sub-pixel line fits, amplitude gating, local depth fits or stray light correction).
+This is the baseline, kept honest: where the text leaves a choice open (the binarisation, kernel
+sizes, which image the skeleton is taken of, how many neighbours must agree) the choice is the one
+that works best across the paper's own set-ups (Sect. 5, Fig. 9: 0.4-1.4 m, 0-50 degrees, 4 mm bars,
+50 mm pitch; measured with bench/accuracy_extract.py, per view), and each is noted inline. Kernel
+sizes follow the design pitch's image scale at the mesh's distance (the design pitch is what step (v)
+uses); constants fixed for 0.45 m lost most crossings at 40-50 degrees and at 1.2-1.4 m. Nothing of
+the robust method is used (no sub-pixel line fits, amplitude gating, local depth fits, stray light
+correction): the depth is still the one pixel under the centroid.
 """
 
 from __future__ import annotations
@@ -54,8 +57,9 @@ CONFLICT_PITCH_FRACTION = 0.7
 # (v) How many of the four nearest neighbours must be at the pitch (the text does not say): all four
 # would drop every border crossing; every crossing of a planned grid, corners included, has two. One
 # kept bar ends whose mixed-pixel depth happens to put one neighbour at the pitch (Fig. 9 views, one
-# vs two: found up to 1 m 96.8 vs 95.2 %, false 4.2 vs 2.1 %, and with two no view has fewer found
-# or, but for two, more false points than with the fixed-constant method before).
+# vs two: found up to 1 m 96.8 vs 95.2 %, false 4.2 vs 2.1 %; with two, every view finds at least as
+# many crossings as the fixed-constant version did, and all but 1.0 m/40 and 1.4 m/50 degrees have
+# at most as many false points).
 MIN_AGREEING_NEIGHBOURS = 2
 
 
