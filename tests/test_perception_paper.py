@@ -108,3 +108,14 @@ def test_plausibility_drops_the_worse_of_two_points_too_near_to_both_be_crossing
     assert keep[: len(grid)][np.arange(len(grid)) != 14].all(), "every other crossing stays"
     assert not keep[len(grid) : len(grid) + len(bar_ends)].any(), "bar ends go"
     assert not keep[-1], "the stray point has no neighbour at the pitch"
+
+
+@pytest.mark.slow
+def test_without_the_design_pitch_it_is_estimated_and_scales_the_kernels():
+    """No --pitch: the fixed kernels find enough crossings for the pitch (the median neighbour
+    distance), then the kernels it scales find nearly all (one fixed-kernel pass: 103 of 156 here)."""
+    view = fig9_view(1.2, 0)
+    grid = extract_grid_points(view.depth_m, CAMERA, None, "paper")
+    assert grid.pitch_estimated and grid.pitch_m == pytest.approx(PITCH_M, abs=0.001)
+    result = score(grid.points_m, view.crossings_m, view.visible)
+    assert result.found >= 0.9 * result.visible, f"{result.found} of {result.visible}"

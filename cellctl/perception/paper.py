@@ -173,7 +173,23 @@ def blob_centroids(mask: NDArray[np.uint8]) -> NDArray[np.float64]:
 
 
 def extract_paper(depth_m: NDArray[np.float32], camera: CameraModel, pitch_m: float | None) -> GridPoints:
-    """The paper's five steps on one depth image (float32 metres, NaN = none)."""
+    """The paper's five steps on one depth image (float32 metres, NaN = none).
+
+    Without a design pitch the steps run twice: with the fixed kernels, which give the pitch estimated
+    from the crossings found (step v needs one too), then with the kernels that pitch scales."""
+    if pitch_m is not None:
+        return extract_paper_scaled(depth_m, camera, pitch_m, pitch_m)
+    first = extract_paper_scaled(depth_m, camera, None, None)
+    if first.pitch_m is None or len(first) == 0:
+        return first
+    return extract_paper_scaled(depth_m, camera, None, first.pitch_m)
+
+
+def extract_paper_scaled(
+    depth_m: NDArray[np.float32], camera: CameraModel, pitch_m: float | None, scale_pitch_m: float | None
+) -> GridPoints:
+    """The five steps with kernels scaled for scale_pitch_m (None: fixed) and step (v) against pitch_m
+    (None: the pitch estimated from the crossings found)."""
     # (i) pre-processing
     normalised = normalise(depth_m)
     height, width = normalised.shape
@@ -183,7 +199,7 @@ def extract_paper(depth_m: NDArray[np.float32], camera: CameraModel, pitch_m: fl
     centre = (upsampled.shape[1] / 2.0, upsampled.shape[0] / 2.0)
     rotation = cv2.getRotationMatrix2D(centre, angle_deg, 1.0)
     aligned = cv2.warpAffine(upsampled, rotation, upsampled.shape[::-1], flags=cv2.INTER_LINEAR, borderValue=0)
-    pitch_px = mesh_pitch_px(depth_m, binary, camera, pitch_m)
+    pitch_px = mesh_pitch_px(depth_m, binary, camera, scale_pitch_m)
     gaussian_px = scaled_ksize(pitch_px, GAUSSIAN_PITCH_FRACTION, GAUSSIAN_KSIZE, GAUSSIAN_KSIZE)
     smoothed = cv2.GaussianBlur(aligned, (gaussian_px, gaussian_px), 0)
     closed = cv2.morphologyEx(smoothed, cv2.MORPH_CLOSE, np.ones((CLOSING_KSIZE, CLOSING_KSIZE), np.uint8))
