@@ -11,14 +11,17 @@ Steps (each a small function below):
    crossings are local maxima of the smaller of the two responses;
 4. sub-pixel crossing (refine_crossings): the centre of bar evidence on short profiles across each
    bar at several places along it, a line fitted through those centres per bar (local direction,
-   so perspective and curvature are followed), the two lines intersected;
+   so perspective and curvature are followed), the two lines intersected; fits still moving get
+   another pass (settle_crossings); failed ones are refitted from where they went or with their
+   fitted neighbour's directions, and kept only if self-consistent (retry_crossings);
 5. depth (cellctl.perception.depth: front_depth, core_depth): with a calibrated stray light share,
    the background's halo light removed from the phasors of a small disc of pixels on the crossing
    (local_background, unmix_stray_light); the mesh's depth slope removed; then the mean of the median few bright pixels
    (bars two pixels wide or more) or of the front-most few (thinner bars); the front family by a
    vote over all crossings;
 6. the front surface of the mesh from the seen point, the local normal and the bar radius
-   (front_surface), duplicate merge and the four-nearest-neighbour pitch check.
+   (front_surface), duplicate merge (in the image, then within 0.4 pitch in space) and the
+   four-nearest-neighbour pitch check.
 """
 
 from __future__ import annotations
