@@ -23,6 +23,22 @@ def command_modules() -> list[str]:
     return sorted(info.name for info in pkgutil.iter_modules(cellctl.commands.__path__))
 
 
+def emit_json(payload: dict, out: str | None, indent: int | None = None) -> None:
+    """A command's JSON result: written atomically to `out` (and said so on stderr), else on stdout."""
+    import json
+
+    from cellctl.formats import write_json
+
+    if out:
+        try:
+            write_json(out, payload)
+        except OSError as error:
+            raise CellctlError(f"--json {out}: cannot write the result ({error.strerror or error})") from None
+        print(f"wrote {out}", file=sys.stderr)
+    else:
+        print(json.dumps(payload, indent=indent))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cellctl", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging on stderr")

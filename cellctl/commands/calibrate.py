@@ -16,7 +16,6 @@ spray clearance).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis", "shah", "li")
@@ -81,17 +80,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _emit(payload: dict, out: str | None) -> None:
-    from cellctl.errors import CellctlError
-    from cellctl.formats import write_json
+    from cellctl.cli import emit_json
 
-    if out:
-        try:
-            write_json(out, payload)
-        except OSError as error:
-            raise CellctlError(f"--json {out}: cannot write the result ({error.strerror})") from None
-        print(f"wrote {out}", file=sys.stderr)
-    else:
-        print(json.dumps(payload, indent=1))
+    emit_json(payload, out, indent=1)
 
 
 def _calibrate(args: argparse.Namespace) -> int:

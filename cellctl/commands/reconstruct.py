@@ -12,7 +12,6 @@ snapshot (session.json) when there is one, else from the default cell config; --
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 
@@ -33,8 +32,8 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from cellctl.cell.replay import session_config
+    from cellctl.cli import emit_json
     from cellctl.errors import FormatError
-    from cellctl.formats import write_json
     from cellctl.reconstruction import reconstruct_session
 
     if args.pitch is not None and not (0.005 <= args.pitch <= 1.0):
@@ -63,14 +62,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"  left out {name}: {reason}", file=sys.stderr)
     for warning in result.warnings:
         print(f"  warning: {warning}", file=sys.stderr)
-    payload = result.to_json()
-    if args.json:
-        try:
-            write_json(args.json, payload)
-        except OSError as error:
-            raise FormatError(f"{args.json}: cannot write the result ({error.strerror or error})") from None
-        print(f"wrote {args.json}", file=sys.stderr)
-    else:
-        json.dump(payload, sys.stdout)
-        sys.stdout.write("\n")
+    emit_json(result.to_json(), args.json)
     return 0

@@ -16,7 +16,6 @@ diameter come from the session's config snapshot (session.json), else the defaul
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 
@@ -41,9 +40,9 @@ def run(args: argparse.Namespace) -> int:
 
     from cellctl.calibration.stray import MIN_BAR_PX, estimate_stray_share
     from cellctl.cell.replay import session_config
+    from cellctl.cli import emit_json
     from cellctl.config import load_config
     from cellctl.errors import FormatError
-    from cellctl.formats import write_json
 
     if args.pitch is not None and not (0.005 <= args.pitch <= 1.0):
         raise FormatError(f"--pitch must be the mesh pitch in metres (0.005 to 1), got {args.pitch:g}")
@@ -79,14 +78,5 @@ def run(args: argparse.Namespace) -> int:
     )
     share = f"{estimate.stray_share:.3f}"
     print(f"  put it in the cell config: camera {estimate.camera}'s stray_share: {share}", file=sys.stderr)
-    payload = estimate.to_json()
-    if args.json:
-        try:
-            write_json(args.json, payload)
-        except OSError as error:
-            raise FormatError(f"{args.json}: cannot write the result ({error.strerror or error})") from None
-        print(f"wrote {args.json}", file=sys.stderr)
-    else:
-        json.dump(payload, sys.stdout)
-        sys.stdout.write("\n")
+    emit_json(estimate.to_json(), args.json)
     return 0

@@ -34,11 +34,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellctl.formats import CameraModel
-from cellctl.perception.common import GridPoints, back_project, estimate_pitch, nanmedian_rows, pitch_plausible
+from cellctl.perception.common import (
+    MIN_GAP_M,
+    GridPoints,
+    back_project,
+    estimate_pitch,
+    nanmedian_rows,
+    pitch_plausible,
+)
 from cellctl.perception.depth import front_depth, local_background
 
 FAR_M = 100.0  # depth given to pixels without a measurement: nothing is behind them
-MIN_GAP_M = 0.03  # a mesh must stand at least this far in front of what is behind it
 NOISE_SIGMAS = 5.0  # ... and by this many sigmas of the local depth noise
 NOISE_BLOCK_PX = 16  # the noise is estimated in blocks of this many half-resolution pixels
 NOISE_QUANTILE = 30.0  # ... from this percentile of |z - its 3 x 3 median|, which for Gaussian noise
