@@ -52,13 +52,19 @@ def method_offline(session: Path) -> dict[str, float]:
     started = time.perf_counter()
     for step, items in loaded.items():
         for capture in items:
-            grid = extract_grid_points(capture.depth_m, capture.camera, mesh.pitch_m, "robust", mesh.bar_diameter_m)
+            grid = extract_grid_points(
+                capture.depth_m, capture.camera, mesh.pitch_m, "robust", mesh.bar_diameter_m, capture.intensity
+            )  # as the daemon does: with the intensity image, so the capture's stray light share applies
             cache[(step, capture.name)] = np.asarray(grid.points_m).reshape(-1, 3)
     timings["extract"] = time.perf_counter() - started
     fallback = robust_extractor(mesh.bar_diameter_m)
 
     def extractor(step):
-        return lambda capture, pitch: cache.get((step, capture.name), fallback(capture, pitch))
+        def extract(capture, pitch):
+            key = (step, capture.name)  # the cached points; extracted again only when not cached
+            return cache[key] if key in cache else fallback(capture, pitch)
+
+        return extract
 
     with tempfile.TemporaryDirectory() as scratch:
         work = Path(scratch)

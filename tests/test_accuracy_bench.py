@@ -3,16 +3,11 @@ to truth, sigma / bias / RMS, the common subset of two methods, pooling over see
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # bench/ is not an installed package
-
-from bench import accuracy_extract as bench  # noqa: E402
-from cellctl.perception.scoring import bias_mm, common_crossings, rms_mm, score, sigma_mm  # noqa: E402
+from bench import accuracy_extract as bench
+from cellctl.perception.scoring import bias_mm, common_crossings, rms_mm, score, sigma_mm
 
 PITCH_M = 0.05
 EXACT = dict(rel=1e-9, abs=1e-9)  # the figures are exact; only float rounding of mm sums is allowed for

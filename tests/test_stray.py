@@ -105,8 +105,19 @@ def test_a_session_with_one_distance_or_another_camera_is_one_line_and_exit_2(se
     near_only = tmp_path / "near_only"
     shutil.copytree(session, near_only)
     shutil.rmtree(near_only / "captures" / "far")
+    empty = tmp_path / "empty_steps"  # the steps are there, their captures are not
+    shutil.copytree(session, empty)
+    for step in ("near", "far"):
+        shutil.rmtree(empty / "captures" / step)
+        (empty / "captures" / step).mkdir()
+    dark = tmp_path / "no_intensity"  # depth only: the phasors the correction needs are not there
+    shutil.copytree(session, dark)
+    for image in (dark / "captures").glob("*/*/intensity.png"):
+        image.unlink()
     for argv, message in (
         (["stray", str(near_only)], "two capture steps"),
+        (["stray", str(empty)], "no capture folders"),
+        (["stray", str(dark)], "intensity image"),
         (["stray", str(session), "--camera", "cam9"], "no captures of camera 'cam9'"),
         (["stray", str(tmp_path / "nowhere")], "not a session folder"),
         (["stray", str(session), "--near", "far", "--far", "far"], "near and far"),

@@ -68,11 +68,16 @@ class ResidualStats:
     def to_json(self) -> dict:
         return {
             "share": self.share,
-            "rms_mm": 1000 * self.rms_m,
-            "bias_mm": 1000 * self.bias_m,
+            "rms_mm": _mm(self.rms_m),
+            "bias_mm": _mm(self.bias_m),
             "matched": self.matched,
             "found": self.found,
         }
+
+
+def _mm(value_m: float) -> float | None:
+    """Millimetres for JSON: None where there is no figure (no far point matched), not Infinity/NaN."""
+    return 1000 * value_m if math.isfinite(value_m) else None
 
 
 @dataclass
@@ -98,10 +103,10 @@ class StrayEstimate:
         return {
             "camera": self.camera,
             "stray_share": self.stray_share,
-            "residual_before_mm": 1000 * self.before.rms_m,
-            "residual_after_mm": 1000 * self.after.rms_m,
-            "bias_before_mm": 1000 * self.before.bias_m,
-            "bias_after_mm": 1000 * self.after.bias_m,
+            "residual_before_mm": _mm(self.before.rms_m),
+            "residual_after_mm": _mm(self.after.rms_m),
+            "bias_before_mm": _mm(self.before.bias_m),
+            "bias_after_mm": _mm(self.after.bias_m),
             "matched_before": self.before.matched,
             "matched_after": self.after.matched,
             "near_step": self.near_step,
@@ -165,10 +170,20 @@ def estimate_stray_share(
         if name is not None and name not in steps:
             raise FormatError(f"{session / 'captures'}: no step {name!r} (have {', '.join(steps)})")
     folders = _camera_folders(session, steps, camera)
+    if not folders:
+        raise FormatError(f"{session / 'captures'}: no capture folders in {', '.join(steps) or 'any step'}")
     camera = camera or next(iter(folders))
+    for name in (near_step, far_step):
+        if name is not None and name not in folders[camera]:
+            raise FormatError(f"{session / 'captures' / name}: no captures of camera {camera!r}")
     camera_in_tcp = _calibration(session, camera)
     wanted = {near_step, far_step} if near_step and far_step else set(folders[camera])  # both named: only those
     views = {step: _read_views(paths, camera_in_tcp) for step, paths in folders[camera].items() if step in wanted}
+    if not any(view.capture.intensity is not None for step_views in views.values() for view in step_views):
+        raise CalibrationError(
+            f"{session / 'captures'}: no capture of camera {camera!r} has an intensity image (intensity.png): "
+            "the stray light is removed from the bars' phasors, which need it"
+        )
     uncorrected = {step: [extract(view.capture, 0.0) for view in step_views] for step, step_views in views.items()}
     ranges = {step: _median_range(points) for step, points in uncorrected.items()}
     near_step, far_step = _pick_steps(ranges, near_step, far_step, camera)
@@ -199,7 +214,11 @@ def estimate_stray_share(
         reference_share = share
         reference, pitch = _reference(near, near_points, pitch_m, radius_m, min_neighbours, near_step)
 
-        if attempt == 1 and residual_stats(far_at(0.0), poses, reference, pitch, 0.0, max_range).matched < MIN_MATCHES:
+        if (
+            attempt == 1
+            and math.isfinite(max_range)
+            and residual_stats(far_at(0.0), poses, reference, pitch, 0.0, max_range).matched < MIN_MATCHES
+        ):
             log.warning(
                 "%s: too few %s grid points within %.2f m (bars %.1f px wide or more): all are used, and the share "
                 "takes in the extractor's own mixed-pixel bias on thinner bars (reads high)",

@@ -14,7 +14,6 @@ cellctl extract CAPTURE... [--pitch M] [--method robust|paper] [--bar-diameter M
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
@@ -45,9 +44,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from cellctl.cli import emit_json
     from cellctl.errors import FormatError
-    from cellctl.formats import read_capture, write_json
+    from cellctl.formats import read_capture
     from cellctl.perception import extract_grid_points
+    from cellctl.perception.extract import resolve_stray_share
 
     for name, value in (("--pitch", args.pitch), ("--bar-diameter", args.bar_diameter)):
         if value is not None and not (0 < value < 10):
@@ -78,16 +79,17 @@ def run(args: argparse.Namespace) -> int:
         result[capture.name] = [[round(float(v), 6) for v in point] for point in grid.points_m]
         pitch = f"{grid.pitch_m:.4f} m{' (estimated)' if grid.pitch_estimated else ''}" if grid.pitch_m else "unknown"
         note = f"; empty: {grid.reason}" if grid.reason else ""
+        if (
+            args.method == "robust"
+            and capture.intensity is None
+            and resolve_stray_share(args.stray_share, capture.camera)
+        ):
+            note += "; stray light not removed (no intensity.png)"
         print(
             f"{capture.name}: {len(grid)} grid points, pitch {pitch}, {args.method}, {elapsed_ms:.0f} ms{note}",
             file=sys.stderr,
         )
-    if args.json:
-        write_json(args.json, result)
-        print(f"wrote {args.json}", file=sys.stderr)
-    else:
-        json.dump(result, sys.stdout)
-        sys.stdout.write("\n")
+    emit_json(result, args.json)
     return 0
 
 
