@@ -2,7 +2,8 @@
 
 front_depth: the bars' depth slope and which family lies in front; core_depth: the depth from a small
 disc of pixels on the crossing, mixed pixels left out; local_background and unmix_stray_light: the
-background seen through the mesh's holes and the lens's stray light it scatters onto the bars.
+background seen through the mesh's holes and the lens's stray light it scatters onto the bars;
+on_background: crossings that do not stand in front of that background (dropped).
 """
 
 from __future__ import annotations
@@ -182,7 +183,7 @@ def core_depth(
 ) -> NDArray[np.float64]:
     """Depth of the front bar's surface at each crossing from a small disc of pixels there.
 
-    The disc (radius the larger of 1.5 px and a bar radius) sits on the crossing, the least mixed
+    The disc (radius the larger of 1.5 px and 0.45 bar widths) sits on the crossing, the least mixed
     part of the mesh: there the front bar lies over the back one, so the lens blur mixes in bar light
     from four sides instead of background light from two. background = (camera, ray length of the
     local background (N,), stray (N,) complex or None): the stray light phasor is first removed
@@ -196,7 +197,7 @@ def core_depth(
     of a 50 deg view), on thinner ones the front-most ones, since mixing with what is behind pushes
     every pixel back, more than noise spreads them. When the background lies more than half the
     unambiguous range behind the bar, mixing turns the phase the other way and mixed pixels read
-    nearer: then the median ones too.
+    nearer, and where no background is in range its phase is unknown: then the median ones too.
     """
     height, width = depth_m.shape
     if len(centres) == 0:
