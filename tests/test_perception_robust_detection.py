@@ -8,7 +8,14 @@ Why they were missed:
   along a foreshortened bar also reached the next crossing (retry_crossings, spacing_along);
 - 1.0 m at 40 and 50 deg: bars two pixels wide that straddle two 2 x 2 blocks average to half their
   evidence in each, and at the mesh's edge (a short overhang) their line response fell below the
-  candidate threshold (crossing_candidates).
+  candidate threshold (crossing_candidates);
+- 0.45 m and 0.55 m at 50 deg (6 mm bars at 0.55 m), crossings within ten pixels of the image's top or
+  bottom border (mesh corners and a near crossing): the filters' best turn there was a step off, and
+  every refit failed its strict checks because profiles next to a bar met at 60 deg reached that bar
+  (or the next crossing's) with their ends, not their centres, so too few were clean on a side or
+  their centres scattered by > 0.5 px; refits now keep whole profiles clear (refine_crossings'
+  whole_profiles). Once found, a corner with fewer than three neighbours in the image took the view ray
+  as its normal (50 deg off), which put its front surface 9 mm off (local_normals).
 
 A crossing is visible when the renderer sees it and its bars stay a bar width inside the image (as
 in bench/accuracy_extract.py); found = an extracted point within 0.4 pitch (scoring.score)."""
@@ -52,21 +59,25 @@ def render(distance_m, angle_deg, seed, pitch_m=0.05, bar_m=0.004, size_m=(0.6, 
     return frame.depth_m, frame.intensity, crossings, visible, indices
 
 
-# (distance m, angle deg, noise seed of the Fig. 10 bench, crossings it missed as (row, column) of the mesh)
+# (distance m, angle deg, noise seed (of the Fig. 10 bench, or of a view it does not hold), crossings once
+# missed as (row, column) of the mesh, mesh parameters other than the bench's)
 MISSED = {
-    "0.4m_30deg_corner_at_the_top_border": (0.4, 30.0, 3, [(8, 9)]),
-    "0.4m_50deg_far_side": (0.4, 50.0, 5, [(1, 0), (4, 3), (7, 2), (7, 3), (10, 0)]),
-    "1.0m_40deg_mesh_edge": (1.0, 40.0, 304, [(5, 0), (6, 0)]),
-    "1.0m_50deg_thin_bars": (1.0, 50.0, 305, [(5, 1), (6, 1)]),
+    "0.4m_30deg_corner_at_the_top_border": (0.4, 30.0, 3, [(8, 9)], {}),
+    "0.4m_50deg_far_side": (0.4, 50.0, 5, [(1, 0), (4, 3), (7, 2), (7, 3), (10, 0)], {}),
+    "1.0m_40deg_mesh_edge": (1.0, 40.0, 304, [(5, 0), (6, 0)], {}),
+    "1.0m_50deg_thin_bars": (1.0, 50.0, 305, [(5, 1), (6, 1)], {}),
+    "0.45m_50deg_corners_at_the_borders": (0.45, 50.0, 27, [(0, 0), (11, 0)], {}),
+    "0.55m_50deg_6mm_bars_at_the_borders": (0.55, 50.0, 18, [(2, 9), (11, 0)], {"bar_m": 0.006}),
 }
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(MISSED))
 def test_crossings_once_missed_are_found_near_their_truth(name):
-    distance, angle, seed, missed = MISSED[name]
-    depth, intensity, crossings, visible, indices = render(distance, angle, seed)
-    grid = extract_grid_points(depth, CAMERA, 0.05, "robust", 0.004, intensity, stray_share=STRAY)
+    distance, angle, seed, missed, mesh = MISSED[name]
+    depth, intensity, crossings, visible, indices = render(distance, angle, seed, **mesh)
+    pitch, bar = mesh.get("pitch_m", 0.05), mesh.get("bar_m", 0.004)
+    grid = extract_grid_points(depth, CAMERA, pitch, "robust", bar, intensity, stray_share=STRAY)
     result = score(grid.points_m, crossings, visible)
     assert result.found == result.visible, f"{result.found} of {result.visible}"  # the issue: every one up to 1 m
     assert result.false == 0
@@ -99,3 +110,21 @@ def test_steep_views_the_tuning_did_not_see(name):
     assert result.found >= result.visible - 2, f"{result.found} of {result.visible}"
     assert result.false == 0
     assert np.all(result.sigma_mm <= 2.5), result.sigma_mm  # the issue's 2 mm; 2.1-2.3 on the 1 m, 50 deg far side
+
+
+def test_a_corner_with_too_few_neighbours_takes_the_mesh_normal():
+    """A crossing with fewer than three neighbours within 1.6 pitch (a corner of the mesh's visible part)
+    takes its nearest fitted neighbour's normal, not the view ray: at 50 deg the ray is 50 deg off it."""
+    from cellctl.perception.robust import local_normals
+
+    pitch = 0.05
+    normal = np.array([-np.sin(np.radians(50.0)), 0.0, -np.cos(np.radians(50.0))])  # towards the camera
+    in_plane = np.cross(normal, [0.0, 1.0, 0.0])
+    in_plane /= np.linalg.norm(in_plane)
+    grid = [(i, j) for i in range(4) for j in range(4)]
+    points = np.array([[0.0, 0.0, 0.7] + pitch * (i * in_plane + j * np.array([0.0, 1.0, 0.0])) for i, j in grid])
+    # a lone point 1.7 pitch beyond the grid's corner: no other point within 1.6 pitch, too few for a plane
+    corner = points[-1] + pitch * (1.2 * in_plane + 1.2 * np.array([0.0, 1.0, 0.0]))
+    normals = local_normals(np.vstack([points, corner]), 1.6 * pitch)
+    angle_deg = np.degrees(np.arccos(np.clip(normals @ normal, -1.0, 1.0)))
+    assert np.all(angle_deg < 1.0), angle_deg  # an exact plane: its fitted normals are exact

@@ -313,6 +313,7 @@ def refine_crossings(
     max_residual_px: NDArray[np.float64] | None = None,
     spacing_px: NDArray[np.float64] | None = None,
     min_bar_px: NDArray[np.float64] | None = None,
+    whole_profiles: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
     """One pass of centre-line fitting: new centres (N, 2), local directions (N, 2 families, 2), valid (N,),
     and the bars' apparent widths in pixels (N, 2 families; the evidence integrated across each bar).
@@ -320,7 +321,9 @@ def refine_crossings(
     about either fitted line by more (rms) or where a bar is measured on one side of the crossing only.
     spacing_px (N, 2 families): the distance to the next crossing along each bar where known (inf where
     not): the profiles along a bar stop short of the next crossing's footprint. min_bar_px (N, 2 families):
-    the least evidence integrated across a bar for a profile to count (default 0.35 bar px).
+    the least evidence integrated across a bar for a profile to count (default 0.35 bar px). whole_profiles:
+    the profiles start where their ends, not only their centres, are clear of the other bar (retry_crossings:
+    where the bars meet at 60 deg a profile next to a bar reaches it with one end, which fails its strict checks).
 
     For each family, profiles across the bar at positions t along it (clear of the other bar's core);
     the evidence-weighted centre of each profile is a point of the bar's centre line; a weighted line
@@ -334,13 +337,17 @@ def refine_crossings(
     across = _perp(along)
     other = directions[:, ::-1]
     sine = np.abs(along[..., 0] * other[..., 1] - along[..., 1] * other[..., 0]).clip(0.3, 1.0)  # (N, 2)
-    core = (0.5 * bar_px[:, None] + 1.5) / sine  # half the other bar's footprint along this bar
+    cosine = np.abs((along * other).sum(axis=2))  # (N, 2)
+    half_width = np.minimum(bar_px + 2.5, 0.35 * pitch_px)
+    # half the other bar's footprint along this bar (and the next crossing's, below): with whole_profiles for
+    # a whole profile, whose end reaches the other bar half_width cos / sin sooner than its centre where the
+    # bars meet at an angle other than 90 deg (first passes keep the centres' footprint: their fits stay as tuned)
+    core = (0.5 * bar_px[:, None] + 1.5 + (half_width[:, None] * cosine if whole_profiles else 0.0)) / sine
     reach = np.repeat(0.4 * pitch_px[:, None], 2, axis=1)
     if spacing_px is not None:
         reach = np.minimum(reach, spacing_px - core - 1.5)
     reach = np.maximum(reach, core + 3.0)
     t = np.sign(positions) * (core[..., None] + np.abs(positions) * (reach - core)[..., None])  # (N, 2, T)
-    half_width = np.minimum(bar_px + 2.5, 0.35 * pitch_px)
     s = np.linspace(-1.0, 1.0, ACROSS_SAMPLES)[None, :] * half_width[:, None]  # (N, K)
     xy = (
         centres[:, None, None, None, :]
@@ -463,11 +470,11 @@ def retry_crossings(
       it, so that a wide bar touches the ends of the profiles across it: the fit moves towards the bar
       but too few of its profiles were clean to trust it; another pass from there sees them clean.
     A refit is accepted only if it is self-consistent (refine_crossings' strict form: profile centres on
-    the fitted lines, each bar measured on both sides), stays put when refitted once more (a fit between
-    crossings or across the wrong bar does not), lies within 0.3 pitch of the candidate and shows bars at
-    least half as strong (evidence integrated across them, widths_px from the first pass) as its nearest
-    fitted crossing does (else, relative to bar_px, as the fitted ones do): faint evidence in a hole
-    (noise, a mixed-pixel trace) is no bar."""
+    the fitted lines, each bar measured on both sides; its profiles wholly clear of the other bar), stays
+    put when refitted once more (a fit between crossings or across the wrong bar does not), lies within
+    0.3 pitch of the candidate and shows bars at least half as strong (evidence integrated across them,
+    widths_px from the first pass) as its nearest fitted crossing does (else, relative to bar_px, as the
+    fitted ones do): faint evidence in a hole (noise, a mixed-pixel trace) is no bar."""
     failed, fitted = np.flatnonzero(~ok), np.flatnonzero(ok)
     if len(failed) == 0:
         return
@@ -542,7 +549,7 @@ def _refit(
     spacing = spacing_along(centres, start_centres, start_dirs, 0.25 * pitch_px[index])
     for _ in range(free_passes):
         moved_to, start_dirs, _, _ = refine_crossings(
-            evidence, start_centres, start_dirs, pitch_px[index], bar_px[index], None, spacing
+            evidence, start_centres, start_dirs, pitch_px[index], bar_px[index], None, spacing, whole_profiles=True
         )
         settled = np.linalg.norm(moved_to - start_centres, axis=1).max() < STABLE_PX
         start_centres = moved_to
@@ -557,11 +564,20 @@ def _refit(
         np.full(len(index), RETRY_RESIDUAL_PX),
         spacing,
         min_bar_px,
+        whole_profiles=True,
     )
     valid &= np.linalg.norm(new_centres - candidates[index], axis=1) < 0.3 * pitch_px[index]
     valid &= in_image(new_centres, evidence.shape)
     again, _, valid_again, _ = refine_crossings(
-        evidence, new_centres, new_dirs, pitch_px[index], bar_px[index], np.full(len(index), 99.0), spacing, min_bar_px
+        evidence,
+        new_centres,
+        new_dirs,
+        pitch_px[index],
+        bar_px[index],
+        np.full(len(index), 99.0),
+        spacing,
+        min_bar_px,
+        whole_profiles=True,
     )
     valid &= valid_again & (np.linalg.norm(again - new_centres, axis=1) < STABLE_PX)
     accepted = index[valid]
@@ -610,6 +626,14 @@ def local_normals(points_m: NDArray, radius_m: float) -> NDArray[np.float64]:
     planar = count[:, 0] >= 4
     fitted *= -np.sign((fitted * points_m).sum(1, keepdims=True) + 1e-12)
     normals[planar] = fitted[planar]
+    # a point with too few neighbours for a plane (a corner of the mesh's visible part, at the image's
+    # border) takes the normal of its nearest point that has one: the mesh turns slowly, and the view
+    # ray (the default) is 50 deg off it at a steep view, which moves the front surface by ~9 mm
+    alone = np.flatnonzero(~planar)
+    if len(alone) and planar.any():
+        fitted_index = np.flatnonzero(planar)
+        gaps = np.linalg.norm(points_m[alone, None] - points_m[None, fitted_index], axis=2)
+        normals[alone] = normals[fitted_index[np.argmin(gaps, axis=1)]]
     return normals
 
 
