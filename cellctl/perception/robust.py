@@ -3,22 +3,26 @@
 Steps (each a small function below):
 1. bar evidence (bar_evidence): the local background is a grey closing of the depth image with a
    kernel wider than a bar and narrower than a mesh hole; a pixel's contrast is how far it lies in
-   front of it; the evidence S in [0, 1] is that contrast over the local mesh-to-background gap, so
-   mixed pixels at the bar edges count partly and symmetrically on both sides of a bar;
+   front of it, counted only above MIN_GAP_M and five sigmas of the local depth noise (contrast_floor);
+   the evidence S in [0, 1] is that contrast over the local mesh-to-background gap, so mixed pixels
+   at the bar edges count partly and symmetrically on both sides of a bar;
 2. the two bar directions from a histogram of edge orientations (bar_directions; any in-plane
    rotation) and, without a design pitch, the bars' spacing in pixels (projected_period_px);
-3. line filters along each family at half resolution, turned +-20 deg as well (crossing_candidates);
-   crossings are local maxima of the smaller of the two responses;
+3. line filters along each family at half resolution, turned +-20 deg as well (crossing_candidates;
+   thin bars' 2 x 2 straddle loss undone, of equally strong turns the least turned); crossings are
+   local maxima of the smaller of the two responses;
 4. sub-pixel crossing (refine_crossings): the centre of bar evidence on short profiles across each
    bar at several places along it, a line fitted through those centres per bar (local direction,
    so perspective and curvature are followed), the two lines intersected; fits still moving get
    another pass (settle_crossings); failed ones are refitted from where they went or with their
-   fitted neighbour's directions, and kept only if self-consistent (retry_crossings);
+   fitted neighbour's directions, and kept only if self-consistent (retry_crossings); a crossing
+   whose one family holds under SAME_BAR_SHARE of the other's evidence is none;
 5. depth (cellctl.perception.depth: front_depth, core_depth): with a calibrated stray light share,
    the background's halo light removed from the phasors of a small disc of pixels on the crossing
-   (local_background, unmix_stray_light); the mesh's depth slope removed; then the mean of the median few bright pixels
-   (bars two pixels wide or more) or of the front-most few (thinner bars); the front family by a
-   vote over all crossings;
+   (local_background, unmix_stray_light); the mesh's depth slope removed; then the mean of the
+   front-most few bright pixels on bars under 2.5 px, of the median few on wider bars or where the
+   background is out of range; a crossing not in front of its background is dropped; the front
+   family by a vote over all crossings;
 6. the front surface of the mesh from the seen point, the local normal and the bar radius
    (front_surface), duplicate merge (in the image, then within 0.4 pitch in space) and the
    four-nearest-neighbour pitch check.
@@ -45,13 +49,12 @@ from cellctl.perception.common import (
 from cellctl.perception.depth import front_depth, local_background
 
 FAR_M = 100.0  # depth given to pixels without a measurement: nothing is behind them
-NOISE_SIGMAS = 5.0  # ... and by this many sigmas of the local depth noise
+NOISE_SIGMAS = 5.0  # a bar stands MIN_GAP_M and this many sigmas of the local depth noise in front of its background
 NOISE_BLOCK_PX = 16  # the noise is estimated in blocks of this many half-resolution pixels
 NOISE_QUANTILE = 30.0  # ... from this percentile of |z - its 3 x 3 median|, which for Gaussian noise
 RESIDUAL_QUANTILE_TO_SIGMA = 0.268  # ... is this many sigmas (measured on simulated white noise)
-REFINE_PASSES = 1
-SETTLE_PASSES = 1  # further passes for crossings still moving (settle_crossings)
-RETRY_RESIDUAL_PX = 0.5  # ... and its profile centres lie within this (rms) of the fitted bar lines
+SETTLE_PASSES = 1  # passes after the first for crossings still moving (settle_crossings)
+RETRY_RESIDUAL_PX = 0.5  # a refitted crossing's profile centres lie within this (rms) of the fitted bar lines
 STABLE_PX = 0.5  # a refitted crossing (retry_crossings) must move less than this on a second pass
 STRADDLE_PX = 4.0  # bars narrower than this lose evidence in 2 x 2 block means when they straddle two blocks
 SAME_BAR_SHARE = 0.5  # the two bars of a crossing integrate to at least this share of each other's evidence
@@ -394,9 +397,9 @@ def refine_crossings(
         # and the bar measured at two places at least on each side of the crossing, as far as that
         # side lies in the image (a crossing at the border shows its bars on one side only)
         mid = xy[:, :, :, ACROSS_SAMPLES // 2]  # (N, 2, T, 2) the profiles' centres
-        in_image = (mid >= 0).all(axis=3) & (mid[..., 0] <= width - 1) & (mid[..., 1] <= height - 1)
+        in_view = (mid >= 0).all(axis=3) & (mid[..., 0] <= width - 1) & (mid[..., 1] <= height - 1)
         for side in (positions < 0, positions > 0):
-            wanted = np.minimum(2, in_image[..., side].sum(2))
+            wanted = np.minimum(2, in_view[..., side].sum(2))
             valid &= (good[..., side].sum(2) >= wanted).all(axis=1)
         valid &= (rms <= max_residual_px[:, None]).all(axis=1)
     lines_point = centres[:, None, :] + intercept[..., None] * across
@@ -715,6 +718,8 @@ def extract_robust(
     solid = (evidence_half > 0.9) & np.isfinite(depth_half)
     if np.count_nonzero(solid) <= 10:
         solid = (evidence_half > 0.5) & np.isfinite(depth_half)
+    if not solid.any():  # the evidence lies on the odd rows or columns only: a wire one pixel thin
+        return GridPoints.empty("no mesh in front of the background", "robust", pitch_m, estimated)
     # a low percentile: mixed pixels behind the bars must not pull the mesh's distance back
     z_mesh = float(np.percentile(depth_half[solid], 30))
     window = mesh_window(evidence_half, int(0.5 * pitch_guess_px) + 4)
@@ -752,16 +757,13 @@ def extract_robust(
     ratio = np.clip(z_mesh / local_z, 0.5, 2.0)
     pitch_px_c = pitch_px * ratio
     bar_px_c = bar_px_global * ratio
-    centres = candidates.copy()
-    ok = np.ones(len(centres), bool)
-    for _ in range(REFINE_PASSES):
-        centres_new, local_dirs_new, valid_fit, widths_px = refine_crossings(
-            evidence, centres, local_dirs, pitch_px_c, bar_px_c
-        )
-        moved = np.linalg.norm(centres_new - candidates, axis=1)
-        ok &= valid_fit & (moved < 0.3 * pitch_px_c) & in_image(centres_new, evidence.shape)
-        centres = np.where(ok[:, None], centres_new, centres)
-        local_dirs = np.where(ok[:, None, None], local_dirs_new, local_dirs)
+    centres_new, local_dirs_new, valid_fit, widths_px = refine_crossings(
+        evidence, candidates, local_dirs, pitch_px_c, bar_px_c
+    )
+    moved = np.linalg.norm(centres_new - candidates, axis=1)
+    ok = valid_fit & (moved < 0.3 * pitch_px_c) & in_image(centres_new, evidence.shape)
+    centres = np.where(ok[:, None], centres_new, candidates)  # new arrays: the passes below write in place
+    local_dirs = np.where(ok[:, None, None], local_dirs_new, local_dirs)
     first_fit = (centres_new, local_dirs_new, widths_px)
     settle_crossings(evidence, candidates, centres, local_dirs, ok, pitch_px_c, bar_px_c, moved)
     retry_crossings(evidence, candidates, centres, local_dirs, ok, pitch_px_c, bar_px_c, *first_fit)
@@ -786,9 +788,8 @@ def extract_robust(
     measured = np.isfinite(z_m)
     centres, z_m, pitch_px_c = centres[measured], z_m[measured], pitch_px_c[measured]
     front_dirs = local_dirs[measured, front[measured]]
-    order = np.arange(len(z_m))  # candidates come strongest first: keep the strongest of duplicates
-    keep = merge_duplicates(centres[order], 0.25 * pitch_px_c[order])
-    index = np.sort(order[keep])
+    # candidates come strongest first: of duplicates the strongest is kept
+    index = np.flatnonzero(merge_duplicates(centres, 0.25 * pitch_px_c))
     centres, z_m, front_dirs = centres[index], z_m[index], front_dirs[index]
     seen_m = back_project(centres, z_m, camera)
     if estimated:
