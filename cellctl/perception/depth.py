@@ -28,7 +28,7 @@ MEDIAN_FROM_BAR_PX = 2.5
 STRIP_ACROSS = 0.3
 STRIP_FROM_BAR_PX = 3.0
 LOWEST_K = 1
-AMPLITUDE_FLOOR = 0.6  # ... and that reference is at least this share of the disc's brightest
+AMPLITUDE_FLOOR = 0.6  # the AMPLITUDE_SHARE reference is at least this share of the disc's brightest
 # Stray light: a lens scatters a few per cent of the light it collects into a wide halo, so every bar
 # pixel also holds a share of the light of the background around it, which pulls its phase (depth)
 # towards the background's. extract_robust's stray_share is that share relative to the local
