@@ -333,7 +333,6 @@ def refine_crossings(
     fit of centre offset against t gives the bar's line near the crossing.
     """
     n = len(centres)
-    height, width = evidence.shape
     positions = np.linspace(-1.0, 1.0, 8)  # times reach, both sides
     # both families at once: axis 1 is the family
     along = directions  # (N, 2, 2)
@@ -397,7 +396,7 @@ def refine_crossings(
         # and the bar measured at two places at least on each side of the crossing, as far as that
         # side lies in the image (a crossing at the border shows its bars on one side only)
         mid = xy[:, :, :, ACROSS_SAMPLES // 2]  # (N, 2, T, 2) the profiles' centres
-        in_view = (mid >= 0).all(axis=3) & (mid[..., 0] <= width - 1) & (mid[..., 1] <= height - 1)
+        in_view = in_image(mid.reshape(-1, 2), evidence.shape).reshape(mid.shape[:-1])
         for side in (positions < 0, positions > 0):
             wanted = np.minimum(2, in_view[..., side].sum(2))
             valid &= (good[..., side].sum(2) >= wanted).all(axis=1)
