@@ -105,11 +105,18 @@ def on_background(
     """Crossings that do not stand in front of the background seen through their holes (ray length
     background_m, NaN where none): noise on a dim background can look like a grid of bars, but a mesh
     stands at least MIN_GAP_M in front of what is behind it (modulo the unambiguous range)."""
-    height, width = camera.height, camera.width
-    cols = np.clip(np.round(centres[:, 0]).astype(int), 0, width - 1)
-    rows = np.clip(np.round(centres[:, 1]).astype(int), 0, height - 1)
-    behind_m = (background_m - z_m * _inverse_cosines(cols, rows, camera)) % UNAMBIGUOUS_RANGE_M
+    behind_m = behind_background_m(z_m, centres, camera, background_m)
     return np.isfinite(behind_m) & ((behind_m < MIN_GAP_M) | (behind_m > UNAMBIGUOUS_RANGE_M - MIN_GAP_M))
+
+
+def behind_background_m(
+    z_m: NDArray[np.float64], centres: NDArray[np.float64], camera: CameraModel, background_m: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """How far the background seen through each crossing's holes (ray length background_m) lies behind
+    depth z_m along the crossing's ray, modulo the unambiguous range (NaN where there is no background)."""
+    cols = np.clip(np.round(centres[:, 0]).astype(int), 0, camera.width - 1)
+    rows = np.clip(np.round(centres[:, 1]).astype(int), 0, camera.height - 1)
+    return (background_m - z_m * _inverse_cosines(cols, rows, camera)) % UNAMBIGUOUS_RANGE_M
 
 
 def _phasors(z_m: NDArray, amplitude: NDArray, inv_cos: NDArray) -> NDArray[np.complex128]:
@@ -220,8 +227,7 @@ def core_depth(
             z = unmix_stray_light(z, amplitude, cols, rows, stray, camera)
         # mixing turns a phase towards the background's along the shorter way round: with the
         # background beyond half the unambiguous range behind, mixed pixels read nearer, not further
-        inv_cos = _inverse_cosines(base[:, 0], base[:, 1], camera)
-        behind_m = (background_m - nanmedian_rows(z) * inv_cos) % UNAMBIGUOUS_RANGE_M
+        behind_m = behind_background_m(nanmedian_rows(z), centres, camera, background_m)
         # no valid background: nothing in range (no mixing: all pixels agree) or a dim one beyond the
         # camera's range or threshold whose phase is unknown, so mixing may pull either way: the median
         flipped = ~np.isfinite(behind_m) | (behind_m > 0.5 * UNAMBIGUOUS_RANGE_M)
