@@ -480,7 +480,7 @@ def retry_crossings(
     failed, fitted = np.flatnonzero(~ok), np.flatnonzero(ok)
     if len(failed) == 0:
         return
-    strength = np.ones(2)
+    min_bar_px = 0.5 * bar_px[:, None] * np.ones(2)
     if len(fitted):
         measured = nanmedian_rows((widths_px[fitted] / bar_px[fitted, None]).T)
         strength = np.where(np.isfinite(measured), measured, 1.0)
@@ -489,8 +489,7 @@ def retry_crossings(
         # the scale of the nearest fitted crossing (in place): a candidate in a hole takes its own from
         # the background seen there, which shrinks its pitch and bar widths (and with them its profiles)
         pitch_px[failed], bar_px[failed] = pitch_px[neighbour], bar_px[neighbour]
-    min_bar_px = 0.5 * strength[None, :] * bar_px[:, None]
-    if len(fitted):
+        min_bar_px = 0.5 * strength[None, :] * bar_px[:, None]
         # as measured at the nearest fitted crossing where it was
         near_widths = widths_px[neighbour]
         min_bar_px[failed] = np.where(np.isfinite(near_widths), 0.5 * near_widths, min_bar_px[failed])
