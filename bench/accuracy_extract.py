@@ -295,25 +295,34 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def near_and_far(rows: list[dict]) -> tuple[list[dict], list[dict]]:
+    """The rows of views up to NEAR_M, and of views at FAR_M."""
+    near = [r for r in rows if r["distance_m"] <= NEAR_M + 1e-9]
+    far = [r for r in rows if abs(r["distance_m"] - FAR_M) <= 1e-9]
+    return near, far
+
+
+def pooled(rows: list[dict], part: str, whole: str) -> float:
+    """A share pooled over rows: the sum of one count over the sum of another (e.g. found / visible)."""
+    return sum(r[part] for r in rows) / max(sum(r[whole] for r in rows), 1)
+
+
 def summary(rows: list[dict]) -> str:
     """The issue's targets, checked per method."""
     out = []
     for method in dict.fromkeys(r["method"] for r in rows):
         mine = [r for r in rows if r["method"] == method]
-        near = [r for r in mine if r["distance_m"] <= 1.0 + 1e-9]
-        far = [r for r in mine if r["distance_m"] >= 1.4 - 1e-9]
+        near, far = near_and_far(mine)
         worst_sigma = np.nanmax([np.nanmax(r["sigma_mm"]) for r in near]) if near else float("nan")
-        found_near = sum(r["found"] for r in near) / max(sum(r["visible"] for r in near), 1)
-        found_far = sum(r["found"] for r in far) / max(sum(r["visible"] for r in far), 1)
-        detected_far = sum(r["detected"] for r in far) / max(sum(r["visible"] for r in far), 1)
-        false = sum(r["false"] for r in mine) / max(sum(r["extracted"] for r in mine), 1)
-        false_near = sum(r["false"] for r in near) / max(sum(r["extracted"] for r in near), 1)
-        median_sigma = np.nanmedian([r["sigma_mm"] for r in near], axis=0)
+        found_near, found_far = pooled(near, "found", "visible"), pooled(far, "found", "visible")
+        detected_far = pooled(far, "detected", "visible")
+        false, false_near = pooled(mine, "false", "extracted"), pooled(near, "false", "extracted")
+        median_sigma = _fmt(np.nanmedian([r["sigma_mm"] for r in near], axis=0)).strip()
         out.append(
-            f"{method}: up to 1 m worst sigma {worst_sigma:.1f} mm (median X/Y/Z {_fmt(median_sigma).strip()}), "
-            f"found {100 * found_near:.1f} %; at 1.4 m found {100 * found_far:.1f} % "
+            f"{method}: up to {NEAR_M:g} m worst sigma {worst_sigma:.1f} mm (median X/Y/Z {median_sigma}), "
+            f"found {100 * found_near:.1f} %; at {FAR_M:g} m found {100 * found_far:.1f} % "
             f"(detected in the image {100 * detected_far:.1f} %); false {100 * false:.2f} % "
-            f"({100 * false_near:.2f} % up to 1 m)"
+            f"({100 * false_near:.2f} % up to {NEAR_M:g} m)"
         )
     return "\n".join(out)
 
@@ -337,8 +346,7 @@ def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
     """The issue's targets for `method`, each checked on every view it concerns (a view without a
     figure fails); detail gives the figure pooled over those views."""
     mine = [r for r in rows if r["method"] == method]
-    near = [r for r in mine if r["distance_m"] <= NEAR_M + 1e-9]
-    far = [r for r in mine if abs(r["distance_m"] - FAR_M) <= 1e-9]
+    near, far = near_and_far(mine)
     checks = []
     for figure, label in (("sigma_mm", "sigma, as Fig. 10"), ("rms_mm", "RMS, bias included")):
         failing = [
@@ -360,7 +368,7 @@ def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
         for r in near
         if r["found"] < r["visible"] - 1e-9
     ]
-    share = sum(r["found"] for r in near) / max(sum(r["visible"] for r in near), 1)
+    share = pooled(near, "found", "visible")
     checks.append(
         Check(
             f"every visible crossing found up to {NEAR_M:g} m",
@@ -374,7 +382,7 @@ def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
         for r in far
         if r["visible"] and r["found"] < FOUND_FAR_TARGET * r["visible"] - 1e-9
     ]
-    share = sum(r["found"] for r in far) / max(sum(r["visible"] for r in far), 1)
+    share = pooled(far, "found", "visible")
     checks.append(
         Check(
             f">= {100 * FOUND_FAR_TARGET:.0f} % found at {FAR_M:g} m (per view)",
@@ -388,7 +396,7 @@ def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
         for r in mine
         if r["extracted"] and r["false"] > FALSE_TARGET * r["extracted"] + 1e-9
     ]
-    share = sum(r["false"] for r in mine) / max(sum(r["extracted"] for r in mine), 1)
+    share = pooled(mine, "false", "extracted")
     checks.append(
         Check(
             f"<= {100 * FALSE_TARGET:g} % false (per view)",
