@@ -30,10 +30,10 @@ from scipy.spatial import cKDTree
 
 from cellctl.errors import CalibrationError, FormatError
 from cellctl.formats import Capture, read_camera_in_tcp, read_capture, read_capture_pose
-from cellctl.geometry import invert_transform
+from cellctl.geometry import apply_transform, invert_transform
 from cellctl.reconstruction.fusion import fuse_detections
 from cellctl.reconstruction.georeference import camera_in_base
-from cellctl.reconstruction.session import session_steps
+from cellctl.reconstruction.session import capture_grid_points, session_steps
 
 log = logging.getLogger(__name__)
 
@@ -126,12 +126,7 @@ def robust_extract(pitch_m: float | None, bar_diameter_m: float | None = None) -
     """Camera-frame grid points of a capture by the robust method with a given stray light share."""
 
     def extract(capture: Capture, share: float) -> NDArray[np.float64]:
-        from cellctl.perception import extract_grid_points
-
-        grid = extract_grid_points(
-            capture.depth_m, capture.camera, pitch_m, "robust", bar_diameter_m, capture.intensity, stray_share=share
-        )
-        return np.asarray(grid.points_m, float).reshape(-1, 3)
+        return capture_grid_points(capture, pitch_m, bar_diameter_m, stray_share=share)
 
     return extract
 
@@ -367,8 +362,7 @@ def _read_views(paths: list[Path], camera_in_tcp: NDArray) -> list[_View]:
 
 
 def _to_base(points_camera: NDArray, view: _View) -> NDArray[np.float64]:
-    pose = view.camera_in_base
-    return np.asarray(points_camera, float).reshape(-1, 3) @ pose[:3, :3].T + pose[:3, 3]
+    return apply_transform(view.camera_in_base, np.asarray(points_camera, float).reshape(-1, 3))
 
 
 def _median_range(points: list[NDArray]) -> float:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from cellctl.geometry import apply_transform
+
 
 def camera_in_base(tcp_in_base: ArrayLike, camera_in_tcp: ArrayLike) -> NDArray[np.float64]:
     """The camera's pose in the base frame for one capture: tcp_in_base @ camera_in_tcp."""
@@ -17,6 +19,4 @@ def georeference(points_camera: ArrayLike, tcp_in_base: ArrayLike, camera_in_tcp
     The paper's Eq. 2 writes b_i = R p_i + t with (R, t) the camera-to-base transform of the capture;
     that transform is the TCP pose the controller reported times the hand-eye calibration.
     """
-    points = np.asarray(points_camera, float).reshape(-1, 3)
-    transform = camera_in_base(tcp_in_base, camera_in_tcp)
-    return points @ transform[:3, :3].T + transform[:3, 3]
+    return apply_transform(camera_in_base(tcp_in_base, camera_in_tcp), np.asarray(points_camera, float).reshape(-1, 3))

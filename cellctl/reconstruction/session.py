@@ -29,15 +29,24 @@ log = logging.getLogger(__name__)
 Extractor = Callable[[Capture, "float | None"], NDArray[np.float64]]
 
 
+def capture_grid_points(
+    capture: Capture, pitch_m: float | None, bar_diameter_m: float | None = None, stray_share: float | None = None
+) -> NDArray[np.float64]:
+    """(N, 3) camera-frame grid points of a capture by cellctl.perception's robust method, with its
+    intensity image (stray_share None: the capture's calibrated one)."""
+    from cellctl.perception import extract_grid_points
+
+    grid = extract_grid_points(
+        capture.depth_m, capture.camera, pitch_m, "robust", bar_diameter_m, capture.intensity, stray_share=stray_share
+    )
+    return np.asarray(grid.points_m, float).reshape(-1, 3)
+
+
 def robust_extractor(bar_diameter_m: float | None = None) -> Extractor:
     """The default extractor: cellctl.perception's robust method, (N, 3) camera-frame points."""
 
     def extract(capture: Capture, pitch_m: float | None) -> NDArray[np.float64]:
-        from cellctl.perception import extract_grid_points
-
-        depth, camera = capture.depth_m, capture.camera
-        grid = extract_grid_points(depth, camera, pitch_m, "robust", bar_diameter_m, capture.intensity)
-        return np.asarray(grid.points_m, float).reshape(-1, 3)
+        return capture_grid_points(capture, pitch_m, bar_diameter_m)
 
     return extract
 
