@@ -34,7 +34,7 @@ from cellctl.calibration.refine import ROBOT_SIGMA_M, ROBOT_SIGMA_RAD, Adjustmen
 from cellctl.calibration.targets import Detection, DetectionFailure, detect_target, symmetry_warning
 from cellctl.errors import CalibrationError
 from cellctl.formats import CalibrationDataset, CameraModel
-from cellctl.geometry import invert_transform, make_transform
+from cellctl.geometry import apply_transform, invert_transform, make_transform
 
 log = logging.getLogger(__name__)
 
@@ -163,7 +163,7 @@ def pnp(detection: Detection, camera: CameraModel) -> tuple[NDArray, float]:
         detection.points_target, detection.pixels, camera.matrix, camera.distortion_array, rvec, tvec
     )
     transform = make_transform(cv2.Rodrigues(rvec)[0], tvec.ravel())
-    points_camera = detection.points_target @ transform[:3, :3].T + transform[:3, 3]
+    points_camera = apply_transform(transform, detection.points_target)
     if np.any(points_camera[:, 2] <= 0):
         raise DetectionFailure("corners found but the fitted target lies behind the camera")
     error = project(points_camera, camera) - detection.pixels
@@ -440,7 +440,7 @@ def _result_without_refinement(
     squared = []
     for o, b in zip(observations, motions_of(observations, mount), strict=True):
         t = inverse_x @ b @ y
-        error = project(o.detection.points_target @ t[:3, :3].T + t[:3, 3], camera) - o.detection.pixels
+        error = project(apply_transform(t, o.detection.points_target), camera) - o.detection.pixels
         squared.append(np.sum(error**2, axis=1))
     nan3 = np.full(3, np.nan)
     return CalibrationResult(

@@ -304,9 +304,9 @@ def residual_stats(
         if len(points) == 0 or len(reference_m) == 0:
             continue
         to_camera = invert_transform(pose)
-        ref = reference_m @ to_camera[:3, :3].T + to_camera[:3, 3]
+        ref = apply_transform(to_camera, reference_m)
         ref = ref[ref[:, 2] > 0]
-        local = points @ to_camera[:3, :3].T + to_camera[:3, 3]
+        local = apply_transform(to_camera, points)
         local = local[np.linalg.norm(local, axis=1) <= max_range_m]
         if len(local) == 0:
             continue

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellctl.formats import CameraModel, CapturePose, write_capture, write_json
-from cellctl.geometry import invert_transform, look_at, make_transform, rotvec_to_matrix
+from cellctl.geometry import apply_transform, invert_transform, look_at, make_transform, rotvec_to_matrix
 
 # A hand-eye calibration like the fixtures': the camera ~12 cm ahead of the flange, slightly tilted.
 DEFAULT_CAMERA_IN_TCP = make_transform(rotvec_to_matrix([0.02, 0.0, -0.012]), [0.062, 0.031, 0.118])
@@ -92,7 +92,7 @@ class SimulatedDetections:
 def visible(points_base: NDArray, normals: NDArray, camera_in_base: NDArray, camera: CameraModel, margin_px: int = 8):
     """Mask of crossings inside the image (with a margin), in front of the camera and facing it."""
     base_in_camera = invert_transform(camera_in_base)
-    local = points_base @ base_in_camera[:3, :3].T + base_in_camera[:3, 3]
+    local = apply_transform(base_in_camera, points_base)
     z = local[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = camera.fx * local[:, 0] / z + camera.cx
@@ -132,13 +132,13 @@ def simulate_detections(
         seen = np.flatnonzero(visible(points, normals, camera_in_base, camera))
         seen = seen[rng.random(len(seen)) < detect_probability]
         base_in_camera = invert_transform(camera_in_base)
-        local = points[seen] @ base_in_camera[:3, :3].T + base_in_camera[:3, 3]
+        local = apply_transform(base_in_camera, points[seen])
         local = local + rng.standard_normal(local.shape) * (sigma_at_1m_m * local[:, 2:3])
         false = _false_points(points, seen, base_in_camera, camera, rng, false_per_view, pitch)
         local = np.concatenate([local, false])
         index = np.concatenate([seen, np.full(len(false), -1)])
         reported = wrong_views.get(k, np.eye(4)) @ camera_in_base
-        views.append(local @ reported[:3, :3].T + reported[:3, 3])
+        views.append(apply_transform(reported, local))
         origins.append(reported[:3, 3])
         truth_index.append(index.astype(np.int64))
     return SimulatedDetections(views, np.asarray(origins).reshape(-1, 3), truth_index, sorted(wrong_views))
@@ -163,7 +163,7 @@ def _false_points(
     count = int(rng.poisson(rate))
     if count == 0 or len(seen) < 2:
         return np.zeros((0, 3))
-    local = points[seen] @ base_in_camera[:3, :3].T + base_in_camera[:3, 3]
+    local = apply_transform(base_in_camera, points[seen])
     out = []
     for _ in range(count):
         if rng.random() < 0.5:
