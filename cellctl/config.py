@@ -21,6 +21,7 @@ from typing import Any, Literal
 import numpy as np
 
 from cellctl.errors import ConfigError
+from cellctl.formats import valid_stray_share
 from cellctl.geometry import make_transform, quat_to_matrix
 
 PROJECT_DIR = Path(__file__).resolve().parent.parent
@@ -114,7 +115,7 @@ class CameraConfig:
         _check_range("frames_averaged", self.frames_averaged, 1, 256)
         _check_positive("exposure_us", self.exposure_us)
         _check_positive("timeout_s", self.timeout_s)
-        if not 0 <= self.stray_share < 0.5:
+        if not valid_stray_share(self.stray_share):
             raise ValueError(f"stray_share must be a share in [0, 0.5), got {self.stray_share}")
 
 

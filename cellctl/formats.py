@@ -175,6 +175,11 @@ def _vector(data: Any, key: str, source: Path, length: int, where: str = "") -> 
 # ---------------------------------------------------------------- camera model
 
 
+def valid_stray_share(share: float) -> bool:
+    """A lens's stray light share (camera.json "stray_share") is a finite number in [0, 0.5)."""
+    return math.isfinite(share) and 0 <= share < 0.5
+
+
 @dataclass(frozen=True)
 class CameraModel:
     """Pinhole intrinsics with OpenCV distortion (k1, k2, p1, p2, k3) and the depth encoding."""
@@ -250,7 +255,7 @@ class CameraModel:
             optional["temperature_c"] = _number(data, "temperature_c", source)
         if data.get("stray_share") is not None:
             share = _number(data, "stray_share", source)
-            if not 0 <= share < 0.5:
+            if not valid_stray_share(share):
                 raise FormatError(f"{source}: field 'stray_share' must be a share in [0, 0.5), got {share:g}")
             optional["stray_share"] = share
         return cls(

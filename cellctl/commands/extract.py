@@ -46,14 +46,14 @@ def run(args: argparse.Namespace) -> int:
 
     from cellctl.cli import emit_json
     from cellctl.errors import FormatError
-    from cellctl.formats import read_capture
+    from cellctl.formats import read_capture, valid_stray_share
     from cellctl.perception import extract_grid_points
     from cellctl.perception.extract import resolve_stray_share
 
     for name, value in (("--pitch", args.pitch), ("--bar-diameter", args.bar_diameter)):
         if value is not None and not (0 < value < 10):
             raise FormatError(f"{name} must be a positive length in metres, got {value:g}")
-    if args.stray_share is not None and not 0 <= args.stray_share < 0.5:
+    if args.stray_share is not None and not valid_stray_share(args.stray_share):
         raise FormatError(f"--stray-share must be a share in [0, 0.5), got {args.stray_share:g}")
     names = [Path(folder).resolve().name for folder in args.captures]
     duplicates = sorted({name for name in names if names.count(name) > 1})

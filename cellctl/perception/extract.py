@@ -6,7 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellctl.errors import FormatError
-from cellctl.formats import CameraModel
+from cellctl.formats import CameraModel, valid_stray_share
 from cellctl.perception.common import GridPoints, check_depth
 
 METHODS = ("robust", "paper")
@@ -52,7 +52,7 @@ def extract_grid_points(
     if method not in METHODS:
         raise FormatError(f"unknown extraction method {method!r}: expected one of {', '.join(METHODS)}")
     stray_share = resolve_stray_share(stray_share, camera)
-    if not (np.isfinite(stray_share) and 0 <= stray_share < 0.5):
+    if not valid_stray_share(stray_share):
         raise FormatError(f"stray light share must be in [0, 0.5), got {stray_share!r}")
     for name, value in (("pitch", pitch_m), ("bar diameter", bar_diameter_m)):
         if value is not None and not (np.isfinite(value) and 0 < value < 10):
