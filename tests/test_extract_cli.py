@@ -50,6 +50,18 @@ def _one_line_error(capsys, argv: list[str]) -> str:
     return err
 
 
+def test_an_unwritable_json_path_is_one_error_line_and_exit_2(fixtures_dir, tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    argv = ["extract", str(fixtures_dir / "capture_planar"), "--pitch", "0.05", "--json", str(blocker / "out.json")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    # the progress lines come first; the mistake is the last line, with the path and no traceback
+    assert "Traceback" not in err and err.splitlines()[-1].endswith(")")
+    assert f"--json {blocker / 'out.json'}: cannot write the result" in err.splitlines()[-1]
+    assert not (blocker / "out.json").exists()
+
+
 def test_missing_capture_folder_is_one_line_and_exit_2(tmp_path, capsys):
     err = _one_line_error(capsys, ["extract", str(tmp_path / "nowhere")])
     assert "nowhere" in err

@@ -120,6 +120,15 @@ def test_empty_or_missing_depth_gives_an_empty_result_with_its_reason(planar):
             assert len(grid) == 0 and "no measurement" in grid.reason
 
 
+def test_a_single_wire_one_pixel_thin_is_no_mesh_and_no_error(planar):
+    # a 1 px wire on an odd row leaves no evidence on the half-resolution grid the mesh distance uses
+    capture, *_ = planar
+    depth = np.full(capture.depth_m.shape, 2.0, np.float32)
+    depth[101, :] = 1.0
+    grid = extract_grid_points(depth, capture.camera, 0.05, "robust", 0.004)
+    assert len(grid) == 0 and grid.reason == "no mesh in front of the background"
+
+
 def test_a_wall_without_mesh_gives_no_grid_points(planar):
     capture, *_ = planar
     rng = np.random.default_rng(1)

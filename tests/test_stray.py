@@ -114,7 +114,13 @@ def test_a_session_with_one_distance_or_another_camera_is_one_line_and_exit_2(se
     shutil.copytree(session, dark)
     for image in (dark / "captures").glob("*/*/intensity.png"):
         image.unlink()
+    other_near = tmp_path / "other_near"  # the near step's captures are another camera's
+    shutil.copytree(session, other_near)
+    for pose_file in (other_near / "captures" / "near").glob("*/pose.json"):
+        pose = json.loads(pose_file.read_text())
+        pose_file.write_text(json.dumps({**pose, "camera": "cam1"}))
     for argv, message in (
+        (["stray", str(other_near), "--camera", "cam0", "--near", "near"], "near: no captures of camera 'cam0'"),
         (["stray", str(near_only)], "two capture steps"),
         (["stray", str(empty)], "no capture folders"),
         (["stray", str(dark)], "intensity image"),
