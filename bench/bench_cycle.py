@@ -22,8 +22,16 @@ import tempfile
 import time
 from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from cellctl.formats import Capture, Surface
+    from cellctl.perception.common import GridPoints
+    from cellctl.reconstruction import ReconstructionResult
+    from cellctl.reconstruction.session import Extractor
 
 
 def _rss_mb(pid: int) -> float:
@@ -33,10 +41,19 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def _surface(result: ReconstructionResult) -> Surface:
+    """The surface a step's reconstruction wrote."""
+    from cellctl.formats import read_surface
+
+    if result.surface is None:
+        raise RuntimeError(f"the {result.step} reconstruction wrote no surface")
+    return read_surface(result.surface)
+
+
 def method_offline(session: Path) -> dict[str, float]:
     """Each method stage on the session's captures, timed (no robot, no camera)."""
     from cellctl.cell.replay import session_config
-    from cellctl.formats import read_capture, read_surface
+    from cellctl.formats import read_capture
     from cellctl.perception import extract_grid_points
     from cellctl.planning.collision import CollisionModel
     from cellctl.planning.spray_path import plan_spray_path
@@ -48,8 +65,8 @@ def method_offline(session: Path) -> dict[str, float]:
     mesh = config.mesh
     captures = {step: sorted((session / "captures" / step).iterdir()) for step in ("coarse", "refined")}
     loaded = {step: [read_capture(p) for p in paths] for step, paths in captures.items()}
-    cache = {}
-    timings = {}
+    cache: dict[tuple[str, str], NDArray[np.float64]] = {}
+    timings: dict[str, float] = {}
     started = time.perf_counter()
     for step, items in loaded.items():
         for capture in items:
@@ -60,8 +77,8 @@ def method_offline(session: Path) -> dict[str, float]:
     timings["extract"] = time.perf_counter() - started
     fallback = partial(capture_grid, bar_diameter_m=mesh.bar_diameter_m)
 
-    def extractor(step):
-        def extract(capture, pitch):
+    def extractor(step: str) -> Extractor:
+        def extract(capture: Capture, pitch: float | None) -> NDArray[np.float64] | GridPoints:
             key = (step, capture.name)  # the cached points; extracted again only when not cached
             return cache[key] if key in cache else fallback(capture, pitch)
 
@@ -81,7 +98,7 @@ def method_offline(session: Path) -> dict[str, float]:
             __import__("json").loads((session / "calibration" / "cam0.json").read_text())["camera_in_tcp"]
         )
         started = time.perf_counter()
-        plan = plan_refined_views(read_surface(coarse.surface), camera_in_tcp, model=model)
+        plan = plan_refined_views(_surface(coarse), camera_in_tcp, model=model)
         timings["refined_views"] = time.perf_counter() - started
         started = time.perf_counter()
         fused = reconstruct_session(
@@ -89,7 +106,7 @@ def method_offline(session: Path) -> dict[str, float]:
         )
         timings["fusion_surface_area"] = time.perf_counter() - started
         started = time.perf_counter()
-        path = plan_spray_path(read_surface(fused.surface), config.spray, model)
+        path = plan_spray_path(_surface(fused), config.spray, model)
         timings["spray_path"] = time.perf_counter() - started
     timings["total"] = sum(timings.values())
     timings["_captures"] = sum(len(v) for v in loaded.values())
@@ -187,8 +204,8 @@ def reaction_times(out: Path, repeats: int = 5) -> dict[str, list[float]]:
 def main() -> None:
     from cellctl.cell.demo import print_summary, run_demo
 
-    with tempfile.TemporaryDirectory() as scratch:
-        scratch = Path(scratch)
+    with tempfile.TemporaryDirectory() as folder:
+        scratch = Path(folder)
         started = time.perf_counter()
         summary = run_demo(scratch / "demo")
         print(f"demo cycle: wall {time.perf_counter() - started:.0f} s")

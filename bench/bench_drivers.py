@@ -14,10 +14,14 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cellctl.errors import RobotError
+
+if TYPE_CHECKING:
+    from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 
 
 def _percentiles(samples_s: list[float]) -> str:
@@ -71,7 +75,7 @@ def bench_robot() -> None:
         print(f"robot STOP to standing (twin): {_percentiles(reactions)}  (budget 500 ms incl. braking)")
 
 
-def _timed_reads(client, n: int) -> list[float]:
+def _timed_reads(client: ModbusTcpClient | ModbusSerialClient, n: int) -> list[float]:
     """Seconds each of n reads of the 16 input registers takes."""
     reads = []
     for _ in range(n):
@@ -87,8 +91,10 @@ def bench_plc() -> None:
     from drivers.plc.server import ModbusPlcServer
 
     with ModbusPlcServer("tcp", host="127.0.0.1", port=0) as plc:
+        if plc.address is None:
+            raise RuntimeError("the Modbus TCP server bound no address")
         client = ModbusTcpClient("127.0.0.1", port=plc.address[1])
-        client.connect()
+        client.connect()  # type: ignore[no-untyped-call]  # unannotated in pymodbus 3.16
         print(f"Modbus TCP read 16 input regs: {_percentiles(_timed_reads(client, 500))}")
         takes = []
         for _ in range(200):
@@ -98,7 +104,7 @@ def bench_plc() -> None:
                 time.sleep(0.0001)
             takes.append(time.perf_counter() - start)
         print(f"Modbus TCP command write->taken: {_percentiles(takes)}")
-        client.close()
+        client.close()  # type: ignore[no-untyped-call]  # unannotated in pymodbus 3.16
 
     if shutil.which("socat") is None:
         print("Modbus RTU: socat missing, skipped")
@@ -114,10 +120,10 @@ def bench_plc() -> None:
             while not (a.exists() and b.exists()):
                 time.sleep(0.01)
             with ModbusPlcServer("rtu", serial_port=str(a), baudrate=19200, parity="N") as _plc:
-                client = ModbusSerialClient(str(b), baudrate=19200, parity="N", timeout=1)
-                client.connect()
-                reads = _timed_reads(client, 50)
-                client.close()
+                serial = ModbusSerialClient(str(b), baudrate=19200, parity="N", timeout=1)
+                serial.connect()
+                reads = _timed_reads(serial, 50)
+                serial.close()  # type: ignore[no-untyped-call]  # unannotated in pymodbus 3.16
             print(f"Modbus RTU 19200 read 16 regs: {_percentiles(reads)}  (pty: no baud-rate pacing)")
         finally:
             socat.terminate()

@@ -8,16 +8,23 @@ load moves less); the first (cold) run's time includes imports.
 
 from __future__ import annotations
 
+import functools
 import statistics
 import time
+from collections.abc import Callable
+from typing import TypeVar
 
 import numpy as np
 
+T = TypeVar("T")
 CPU_S: dict[str, float] = {}  # the process's CPU seconds of the last _time call per label (load-light)
 
 
-def _time(function, repeats: int = 3, label: str = "") -> tuple[float, object]:
-    times, cpu, result = [], [], None
+def _time(function: Callable[[], T], repeats: int = 3, label: str = "") -> tuple[float, T]:
+    """(median wall s over repeats runs, the last run's result); the median CPU s goes to CPU_S[label]."""
+    if repeats < 1:
+        raise ValueError(f"repeats must be at least 1, got {repeats}")
+    times, cpu = [], []
     for _ in range(repeats):
         started, started_cpu = time.perf_counter(), time.process_time()
         result = function()
@@ -47,10 +54,10 @@ def main() -> None:
 
     for name, curvature in (("planar", (0.0, 0.0)), ("double-curved k=(0.5, 0.3) 1/m", (0.5, 0.3))):
         surface = sheet_surface((2.0, 1.25), centre_m=(1.45, 0.0, 1.1), curvature_1_m=curvature)
-        views_s, plan = _time(lambda s=surface: plan_refined_views(s, camera_in_tcp, model=model), label="views")
-        spray_s, path = _time(lambda s=surface: plan_spray_path(s, config.spray, model), label="spray")
+        views_s, plan = _time(functools.partial(plan_refined_views, surface, camera_in_tcp, model=model), label="views")
+        spray_s, path = _time(functools.partial(plan_spray_path, surface, config.spray, model), label="spray")
         coverage_s, coverage = _time(
-            lambda s=surface, p=path: spray_coverage(s, p, config.spray), repeats=1, label="coverage"
+            functools.partial(spray_coverage, surface, path, config.spray), repeats=1, label="coverage"
         )
         geometry = path_geometry(surface, path)
         checked = model.with_surface(surface)
@@ -84,9 +91,10 @@ def main() -> None:
         wrist = np.degrees(np.abs(joints[:, 4])).min()
         print(f"     joint 5 stays {wrist:.0f} deg or more from the wrist singularity")
     rng = np.random.default_rng(0)
-    poses = kinematics.fk(rng.uniform(*kinematics.JOINT_LIMITS_RAD.T, (10000, 6)))
+    low, high = kinematics.JOINT_LIMITS_RAD[:, 0], kinematics.JOINT_LIMITS_RAD[:, 1]
+    poses = kinematics.fk(rng.uniform(low, high, (10000, 6)))
     ik_s, _ = _time(lambda: kinematics.ik_batch(poses))
-    clearance_s, _ = _time(lambda: model.clearance_batch(rng.uniform(*kinematics.JOINT_LIMITS_RAD.T, (2000, 6))))
+    clearance_s, _ = _time(lambda: model.clearance_batch(rng.uniform(low, high, (2000, 6))))
     print(f"   IK: 10000 poses x 8 branches in {ik_s * 1000:.0f} ms ({ik_s / 10000 * 1e6:.1f} us a pose)")
     print(f"   clearance: 2000 configurations in {clearance_s * 1000:.0f} ms ({clearance_s / 2000 * 1e6:.0f} us each)")
 

@@ -7,15 +7,19 @@ simulated (simdata.scan_session.simulate_detections) like the refined scan: 0.45
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 from bench.timing import best_of
-from cellctl.reconstruction import build_surface, fuse_detections, material_volume_m3
+from cellctl.formats import Surface
+from cellctl.reconstruction import FusedGrid, build_surface, fuse_detections, material_volume_m3
 from drivers.sim.optics import helios_camera_model
 from drivers.sim.scenes import RebarMesh
 from simdata.scan_session import (
     MESH_IN_BASE,
+    SimulatedDetections,
     distance_to_front_surface,
     mesh_normals,
     pose_error,
@@ -36,13 +40,13 @@ def main() -> None:
         detections = simulate_detections(truth, normals, poses, camera, rng, false_per_view=2.0, wrong_views=wrong)
         n_detections = sum(len(v) for v in detections.views)
 
-        def grid_pipeline(detections=detections):
+        def grid_pipeline(detections: SimulatedDetections = detections) -> tuple[FusedGrid, Surface, float]:
             fused = fuse_detections(detections.views, 0.005, 0.08, view_origins_m=detections.origins_m)
             surface = build_surface(fused, "grid")
             return fused, surface, material_volume_m3(surface, 0.03, 0.004, 0.08)
 
         seconds, (fused, surface, volume) = best_of(3, grid_pipeline)
-        poisson_s, poisson = best_of(1, lambda fused=fused: build_surface(fused, "poisson"))
+        poisson_s, poisson = best_of(1, functools.partial(build_surface, fused, "poisson"))
         distance, _ = cKDTree(truth).query(fused.points_m)
         print(
             f"{label}: {mesh.area_m2():.2f} m2, {len(poses)} views, {n_detections} detections -> "

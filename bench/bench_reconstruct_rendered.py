@@ -27,6 +27,8 @@ def main() -> None:
     for name in ("mesh_planar", "mesh_curved"):
         scene = scene_by_name(name, mesh_in_world=MESH_IN_BASE, size_m=(1.6, 1.2))
         mesh = scene.mesh
+        if mesh is None:
+            raise SystemExit(f"scene {name!r} has no rebar mesh")
         views = scan_views(mesh.grid_points_world(), mesh_normals(mesh), camera, standoff_m=0.4, overlap=0.3)
         with tempfile.TemporaryDirectory() as root:
             started = time.perf_counter()

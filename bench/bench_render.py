@@ -3,13 +3,20 @@ simulator's calibration figures against the paper (docs/simulator.md quotes them
 
 from __future__ import annotations
 
+import functools
 import statistics
 import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from drivers.sim.render import SimFrame
 
 
-def _median_s(render, repeats: int) -> float:
+def _median_s(render: Callable[[], Any], repeats: int) -> float:
     times = []
     for _ in range(repeats):
         started = time.perf_counter()
@@ -38,8 +45,8 @@ def main(repeats: int = 5) -> None:
         build_s = time.perf_counter() - started
         pose = scene.camera_pose(distance, 10.0)
         render_frame(scene, camera, pose, rng=rng)  # warm the ray caches
-        median = _median_s(lambda s=scene, p=pose: render_frame(s, camera, p, frames=10, rng=rng), repeats)
-        edges = render_frame(scene, camera, pose, rng=rng).hit_fraction.max(axis=0) < 1
+        median = _median_s(functools.partial(render_frame, scene, camera, pose, frames=10, rng=rng), repeats)
+        edges = _hit_fraction(render_frame(scene, camera, pose, rng=rng)).max(axis=0) < 1
         print(f"   render one frame, {label}: median {median * 1000:.0f} ms "
               f"(scene build {build_s * 1000:.0f} ms once; {edges.mean():.1%} of pixels see two surfaces)")  # fmt: skip
     scene = scene_by_name("mesh_planar")
@@ -48,6 +55,13 @@ def main(repeats: int = 5) -> None:
     print(f"   reference: uniform 5x5 rays in every pixel, mesh_planar at 0.6 m: median {uniform * 1000:.0f} ms")
 
     fidelity()
+
+
+def _hit_fraction(frame: SimFrame) -> NDArray[np.float32]:
+    """The frame's per-object hit fractions (render_frame always sets them)."""
+    if frame.hit_fraction is None:
+        raise RuntimeError("render_frame returned no hit fractions")
+    return frame.hit_fraction
 
 
 def _plane_rmse_m(points: np.ndarray) -> float:
@@ -81,7 +95,7 @@ def fidelity() -> None:
         frame = render_frame(scene, camera, scene.camera_pose(0.4), frames=10, rng=np.random.default_rng(2))
         z = frame.depth_m
         points = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], -1)
-        on_mesh = np.isfinite(z) & (frame.hit_fraction[scene.objects.index(scene.mesh)] >= 0.99)
+        on_mesh = np.isfinite(z) & (_hit_fraction(frame)[scene.objects.index(scene.mesh)] >= 0.99)
         pixels = np.round(frame.truth["grid_pixels"]).astype(int)
         error = z[pixels[:, 1], pixels[:, 0]] - frame.truth["grid_points_m"][:, 2]
         radius_px = np.linalg.norm(frame.truth["grid_pixels"] - [camera.cx, camera.cy], axis=1)

@@ -11,8 +11,12 @@ T = TypeVar("T")
 
 def best_of(repeats: int, work: Callable[[], T]) -> tuple[float, T]:
     """(shortest wall time in s over repeats runs, the last run's result): the least disturbed run."""
-    best, value = float("inf"), None
-    for _ in range(repeats):
+    if repeats < 1:
+        raise ValueError(f"repeats must be at least 1, got {repeats}")
+    started = time.perf_counter()
+    value = work()
+    best = time.perf_counter() - started
+    for _ in range(repeats - 1):
         started = time.perf_counter()
         value = work()
         best = min(best, time.perf_counter() - started)
