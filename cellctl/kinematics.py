@@ -334,3 +334,21 @@ class KinematicError:
     def true_flange(self, joints_rad: ArrayLike) -> Array:
         """Where tool0 physically is at these joints: (6,) -> (4, 4), (N, 6) -> (N, 4, 4)."""
         return fk(np.asarray(joints_rad, float) + np.asarray(self.offsets_rad), self.parameters())
+
+    def frame_parts(self) -> tuple[Array, Array, KinematicError]:
+        """(base, flange, rest) with true_flange(q) = base @ rest.true_flange(q) @ flange for every q.
+
+        The shoulder height c1 and the joint-1 offset move the whole arm in the base frame (base: a
+        shift along and a turn about z), the flange length c4 and the joint-6 offset move the flange in
+        its own frame (flange): no pose the controller reports tells them from a change of base frame
+        or of the tool (a camera's mount), so a cell's coordinates are those of base^-1 and its
+        hand-eye mount is flange @ the true one. rest is the error with these four zero."""
+        lengths, offsets = list(self.lengths_m), list(self.offsets_rad)
+
+        def along_z(shift_m: float, turn_rad: float) -> Array:
+            c, s = np.cos(turn_rad), np.sin(turn_rad)
+            return np.array([[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, shift_m], [0.0, 0.0, 0.0, 1.0]])
+
+        base, flange = along_z(lengths[2], offsets[0]), along_z(lengths[5], offsets[5])
+        lengths[2] = lengths[5] = offsets[0] = offsets[5] = 0.0
+        return base, flange, KinematicError(tuple(lengths), tuple(offsets))

@@ -227,6 +227,7 @@ def run_demo(out: Path, recipe: int = 1, timeout_s: float = 1200.0, frames_avera
     _say("the mesh on the stand; starting the twins and the daemon again")
     with running_cell(out, frames_averaged) as running:
         folder, record = running.run_recipe(recipe, timeout_s)
+        arm = running.cell.robot_twin.controller.kinematic_error  # the arm twin's truth: scoring only
         spray_record: dict[str, Any] = {}
         spray_folder = folder
         asbuilt: dict[str, Any] = {}
@@ -236,7 +237,7 @@ def run_demo(out: Path, recipe: int = 1, timeout_s: float = 1200.0, frames_avera
         elif "layer_within_20pct" in record["results"]:
             spray_record = record
         scene = running.scene
-    summary = score(folder, record, scene, started)
+    summary = score(folder, record, scene, started, arm)
     summary.update(calibration)
     summary["calibration_session"] = str(calibration_folder)
     if spray_record:
@@ -295,33 +296,52 @@ def _asbuilt_and_touch_up(running: RunningCell, timeout_s: float) -> dict[str, A
 
 def _calibration_error(running: RunningCell) -> dict[str, float]:
     """The cell's own calibration (what recipe 3 left in the store) against the twin's true mount:
-    the largest translation (mm) and rotation (mrad) error over the cameras."""
+    the largest translation (mm) and rotation (mrad) error over the cameras; and (controller_frame)
+    against the mount the controller's flange frame carries: the true one moved by the arm twin's
+    flange length and joint-6 offset (KinematicError.frame_parts), which no hand-eye data separate
+    from it and which the cell, georeferencing with the controller's poses, needs in it."""
     from cellctl.cell.simcell import true_camera_in_tcp
     from cellctl.formats import read_camera_in_tcp
     from cellctl.geometry import transform_difference
 
-    errors = [
-        transform_difference(
-            read_camera_in_tcp(running.daemon.store.calibration_dir / f"{camera.name}.json"),
-            true_camera_in_tcp(camera),
-        )
-        for camera in running.config.cameras
-    ]
-    return {
-        "calibration_error_mm": max(t for t, _ in errors) * 1000,
-        "calibration_error_mrad": max(r for _, r in errors) * 1000,
-    }
+    _, flange, _ = running.cell.robot_twin.controller.kinematic_error.frame_parts()  # truth: scoring only
+    figures: dict[str, float] = {}
+    for suffix, frame in (("", np.eye(4)), ("_controller_frame", flange)):
+        errors = [
+            transform_difference(
+                read_camera_in_tcp(running.daemon.store.calibration_dir / f"{camera.name}.json"),
+                frame @ true_camera_in_tcp(camera),
+            )
+            for camera in running.config.cameras
+        ]
+        figures[f"calibration_error{suffix}_mm"] = max(t for t, _ in errors) * 1000
+        figures[f"calibration_error{suffix}_mrad"] = max(r for _, r in errors) * 1000
+    return figures
 
 
-def score(folder: Path, record: dict[str, Any], scene: Any, started: float) -> dict[str, Any]:
-    """The scan-and-plan session's figures, the fused grid points against the scene's truth."""
+def score(folder: Path, record: dict[str, Any], scene: Any, started: float, arm: Any = None) -> dict[str, Any]:
+    """The scan-and-plan session's figures, the fused grid points against the scene's truth; with the
+    arm twin's kinematics.KinematicError (arm) also against the truth in the controller's base frame
+    (rmse_controller_frame_mm): the world's moved by the arm's shoulder height and joint-1 offset
+    (KinematicError.frame_parts), a change of base frame no data of the cell can see and every
+    coordinate the cell uses (its poses, the spray path) is in."""
     from cellctl.formats import read_json
+    from cellctl.geometry import apply_transform, invert_transform
 
     truth = scene.truth()
     results = record["results"]
     timings = record["timings"]
     fused = read_json(folder / "grid_points_refined.json", "fused grid points")
     comparison = compare_with_truth(np.asarray(fused["grid_points_m"]), truth["grid_points_m"], truth["pitch_m"])
+    frames: dict[str, float] = {}
+    if arm is not None:
+        base, _, _ = arm.frame_parts()
+        in_controller = apply_transform(invert_transform(base), truth["grid_points_m"])
+        controller = compare_with_truth(np.asarray(fused["grid_points_m"]), in_controller, truth["pitch_m"])
+        frames = {
+            "rmse_controller_frame_mm": controller["rmse_mm"],
+            "max_error_controller_frame_mm": controller["max_error_mm"],
+        }
     compute_s = float(sum(v for k, v in timings.items() if k.startswith("compute.")))
     motion_s = float(timings.get("robot.motion_s", 0.0))
     camera_s = float(timings.get("acquire.camera_s", 0.0))
@@ -332,6 +352,7 @@ def score(folder: Path, record: dict[str, Any], scene: Any, started: float) -> d
         "false_points": comparison["false_points"],
         "rmse_mm": comparison["rmse_mm"],
         "max_error_mm": comparison["max_error_mm"],
+        **frames,
         "area_m2": float(results.get("area_m2", float("nan"))),
         "area_truth_m2": float(truth["area_m2"]),
         "volume_m3": float(results.get("volume_m3", float("nan"))),
@@ -378,7 +399,13 @@ def print_summary(summary: dict[str, Any]) -> None:
     lines = [
         f"grid points   {summary['grid_points_found']} of {summary['grid_points_truth']} found, "
         f"RMSE {summary['rmse_mm']:.2f} mm (max {summary['max_error_mm']:.2f} mm), "
-        f"{summary['false_points']} false",
+        f"{summary['false_points']} false"
+        + (
+            f"; in the controller's base frame RMSE {summary['rmse_controller_frame_mm']:.2f} mm "
+            f"(max {summary['max_error_controller_frame_mm']:.2f} mm)"
+            if "rmse_controller_frame_mm" in summary
+            else ""
+        ),
         f"area          {summary['area_m2']:.3f} m² (truth {summary['area_truth_m2']:.3f} m²)",
         f"concrete      {summary['volume_m3'] * 1000:.1f} l",
         f"spray path    {summary['spray_poses']} poses, min clearance {summary['min_clearance_m'] * 1000:.0f} mm",
@@ -391,7 +418,13 @@ def print_summary(summary: dict[str, Any]) -> None:
         lines.insert(
             0,
             f"calibration   {summary['calibration_error_mm']:.2f} mm, {summary['calibration_error_mrad']:.2f} mrad "
-            "off the true mount (the cell's own, recipe 3)",
+            "off the true mount (the cell's own, recipe 3)"
+            + (
+                f"; {summary['calibration_error_controller_frame_mm']:.2f} mm, "
+                f"{summary['calibration_error_controller_frame_mrad']:.2f} mrad in the controller's flange frame"
+                if "calibration_error_controller_frame_mm" in summary
+                else ""
+            ),
         )
     if "layer_within_20pct" in summary:
         lines.insert(

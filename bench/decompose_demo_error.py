@@ -1,0 +1,293 @@
+"""Where a demo's fused grid-point error comes from: extraction, the hand-eye mount, the arm, fusion.
+
+A diagnosis of a `cellctl demo` output (its scan-and-plan session), offline: each capture of the
+step is extracted once (cached), then georeferenced and fused (the session's own config, as
+cellctl reconstruct does) with each camera pose a combination of
+
+- the flange: as the controller reported it (pose.json, what the method has), or where the arm twin
+  physically put it (the twin's KinematicError of the session's sim.seed at the joints the reported
+  pose's inverse kinematics gives; the twin's 0.03 mm per-stop noise is not known here and stays in);
+- the mount: the session's hand-eye calibration, or the camera twin's true mount;
+- the points: as extracted, or the true crossings seen from the true camera pose (a perfect
+  extractor that finds what the extractor found),
+
+and scored as the demo scores (cellctl.cell.demo.compare_with_truth), split along the mesh's normal
+(+ towards the cameras) and across it, with the fused error's mean in the base frame. The per-view
+tables give each view's extraction error in its camera frame (against the truth seen from the true
+pose) and its pose error at the mesh (the method's pose against the true one, at the view's points).
+Truth only scores here: nothing of it goes back into the cell.
+
+    .venv/bin/python -m bench.decompose_demo_error DEMO_OUT [--step refined] [--cache FILE] [--views]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+Array = NDArray[np.float64]
+
+
+def capture_folders(session: Path, step: str) -> list[Path]:
+    folder = session / "captures" / step
+    return sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+
+def extracted(session: Path, step: str, config: Any, cache: Path | None) -> dict[str, tuple[Array, Array | None]]:
+    """Camera-frame grid points (and sigmas) of every capture of the step, by folder name (cached)."""
+    from cellctl.formats import read_capture
+    from cellctl.reconstruction.session import _points_and_sigma, capture_grid
+
+    if cache is not None and cache.is_file():
+        data = np.load(cache)
+        names = [str(n) for n in data["names"]]
+        sigmas = set(data.files)
+        return {n: (data[f"p_{n}"], data[f"s_{n}"] if f"s_{n}" in sigmas else None) for n in names}
+    bar = config.mesh.bar_diameter_m
+    found: dict[str, tuple[Array, Array | None]] = {}
+    for path in capture_folders(session, step):
+        points, sigma = _points_and_sigma(capture_grid(read_capture(path), config.mesh.pitch_m, bar_diameter_m=bar))
+        found[path.name] = (points, sigma)
+    if cache is not None:
+        arrays: dict[str, Any] = {"names": np.array(list(found))}
+        for name, (points, sigma) in found.items():
+            arrays[f"p_{name}"] = points
+            if sigma is not None:
+                arrays[f"s_{name}"] = sigma
+        np.savez(cache, **arrays)
+    return found
+
+
+def reported_flanges(session: Path, step: str) -> dict[str, Array]:
+    from cellctl.formats import read_capture_pose
+
+    return {p.name: read_capture_pose(p / "pose.json").tcp_in_base for p in capture_folders(session, step)}
+
+
+def arm_joints(flange: Array, near: Array) -> Array:
+    """The joints at which the controller's model gives this flange: the solution nearest `near`."""
+    from cellctl import kinematics
+
+    joints = kinematics.ik_nearest(flange, near)
+    if joints is None:
+        raise SystemExit("a reported flange pose has no inverse kinematics")
+    return np.asarray(joints, float)
+
+
+def twin_arm_error(seed: int) -> Any:
+    """The arm twin's KinematicError (drivers.robot.sim_controller draws it from the seed)."""
+    from cellctl import kinematics
+    from drivers.robot.sim_controller import KINEMATIC_SIGMA
+
+    return kinematics.KinematicError.draw(np.random.default_rng([seed, 4600]), *KINEMATIC_SIGMA)
+
+
+def true_flanges(reported: dict[str, Array], error: Any) -> dict[str, Array]:
+    """Where the arm's flange physically was (error.true_flange at the reported pose's joints)."""
+    from drivers.robot.sim_controller import HOME_JOINTS_RAD
+
+    home = np.asarray(HOME_JOINTS_RAD, float)
+    return {name: np.asarray(error.true_flange(arm_joints(pose, home)), float) for name, pose in reported.items()}
+
+
+def matched(points: Array, crossings: Array, pitch_m: float) -> tuple[NDArray[np.bool_], NDArray[np.intp]]:
+    """For each point: is a crossing within a quarter pitch, and which."""
+    distance, nearest = cKDTree(crossings).query(points)
+    return distance < pitch_m / 4, nearest
+
+
+def fuse(views: list[Array], origins: Array, sigmas: list[Array | None], config: Any) -> Array:
+    from cellctl.reconstruction.fusion import fuse_detections
+
+    fused = fuse_detections(
+        views,
+        config.scan.fusion_radius_m,
+        config.mesh.pitch_m,
+        config.scan.min_neighbours,
+        view_origins_m=origins,
+        sigmas_m=sigmas,
+    )
+    return np.asarray(fused.points_m, float).reshape(-1, 3)
+
+
+def score(points: Array, crossings: Array, normals: Array, pitch_m: float) -> dict[str, Any]:
+    """The demo's figures, the error's RMS along / across the normal and its mean vector (base, mm)."""
+    from cellctl.cell.demo import compare_with_truth
+
+    figures: dict[str, Any] = compare_with_truth(points, crossings, pitch_m)
+    distance, nearest = cKDTree(points).query(crossings)
+    keep = distance < pitch_m / 4
+    error = points[nearest[keep]] - crossings[keep]
+    along = np.sum(error * normals[keep], axis=1)
+    across = error - along[:, None] * normals[keep]
+    figures["normal_mean_mm"] = float(along.mean() * 1000)
+    figures["normal_sd_mm"] = float(along.std() * 1000)
+    figures["tangential_rms_mm"] = float(np.sqrt(np.mean(np.sum(across**2, axis=1))) * 1000)
+    figures["mean_mm"] = (error.mean(axis=0) * 1000).tolist()
+    figures["rmse_less_mean_mm"] = float(np.sqrt(np.mean(np.sum((error - error.mean(axis=0)) ** 2, axis=1))) * 1000)
+    return figures
+
+
+def mesh_normals(crossings: Array, pitch_m: float, camera_side: Array) -> Array:
+    from cellctl.perception.robust import local_normals
+
+    normals = np.asarray(local_normals(crossings, 1.6 * pitch_m), float)
+    normals *= np.sign(np.sum((camera_side - crossings) * normals, axis=1))[:, None]
+    return normals
+
+
+def decompose(
+    found: dict[str, tuple[Array, Array | None]],
+    reported: dict[str, Array],
+    physical: dict[str, Array],
+    mounts: dict[str, Array],
+    crossings: Array,
+    config: Any,
+    label: str,
+) -> dict[str, Any]:
+    """The fused error of every combination (points x flange x mount) and the per-view errors, in one frame
+    (physical, mounts["true"] and crossings given in it)."""
+    from cellctl.geometry import apply_transform, invert_transform
+
+    pitch = config.mesh.pitch_m
+    names = sorted(found)
+    true_pose = {n: physical[n] @ mounts["true"] for n in names}
+    perfect: dict[str, Array] = {}  # each extracted point replaced by its crossing seen from the true pose
+    for n in names:
+        points = found[n][0]
+        ideal = points.copy()
+        if len(points):
+            hit, nearest = matched(apply_transform(true_pose[n], points), crossings, pitch)
+            ideal[hit] = apply_transform(invert_transform(true_pose[n]), crossings[nearest[hit]])
+        perfect[n] = ideal
+    camera_side = np.mean([reported[n][:3, 3] for n in names], axis=0)
+    normals = mesh_normals(crossings, pitch, camera_side)
+    flanges = {"reported": reported, "true": physical}
+    points_by: dict[str, Callable[[str], Array]] = {"extracted": lambda n: found[n][0], "perfect": lambda n: perfect[n]}
+    results: dict[str, Any] = {}
+    print(f"-- {label}", flush=True)
+    for points_name, points_of in points_by.items():
+        for flange_name, flange in flanges.items():
+            for mount_name, mount in mounts.items():
+                poses = {n: flange[n] @ mount for n in names}
+                views = [apply_transform(poses[n], points_of(n)) for n in names]
+                origins = np.array([poses[n][:3, 3] for n in names])
+                f = score(fuse(views, origins, [found[n][1] for n in names], config), crossings, normals, pitch)
+                key = f"{points_name} points, {flange_name} flange, {mount_name} mount"
+                results[key] = f
+                print(
+                    f"{key:<50} {f['found']} found, {f['false_points']} false, RMSE {f['rmse_mm']:.3f} mm "
+                    f"(max {f['max_error_mm']:.2f}); normal mean {f['normal_mean_mm']:+.3f} sd "
+                    f"{f['normal_sd_mm']:.3f}, tangential {f['tangential_rms_mm']:.3f}; mean (base) "
+                    f"{' '.join(f'{v:+.3f}' for v in f['mean_mm'])}, RMSE less it {f['rmse_less_mean_mm']:.3f}",
+                    flush=True,
+                )
+    rows = []
+    for n in names:
+        points = found[n][0]
+        hit, nearest = matched(apply_transform(true_pose[n], points), crossings, pitch)
+        where = points[hit]
+
+        def at_mesh(pose: Array, reference: Array, where: Array = where) -> Array:
+            return apply_transform(pose, where) - apply_transform(reference, where)
+
+        pose_error = at_mesh(reported[n] @ mounts["calibrated"], true_pose[n])
+        rows.append(
+            {
+                "view": n,
+                "points": int(hit.sum()),
+                "extraction_mean_camera_mm": ((points - perfect[n])[hit].mean(axis=0) * 1000).tolist(),
+                "pose_error_mean_base_mm": (pose_error.mean(axis=0) * 1000).tolist(),
+                "pose_error_normal_mm": float(np.mean(np.sum(pose_error * normals[nearest[hit]], axis=1)) * 1000),
+                "mount_part_base_mm": (
+                    at_mesh(reported[n] @ mounts["calibrated"], reported[n] @ mounts["true"]).mean(axis=0) * 1000
+                ).tolist(),
+                "arm_part_base_mm": (at_mesh(reported[n] @ mounts["true"], true_pose[n]).mean(axis=0) * 1000).tolist(),
+            }
+        )
+    results["views"] = rows
+    for label_, key in (
+        ("extraction error per view (camera x y z)", "extraction_mean_camera_mm"),
+        ("pose error per view at the mesh (base)", "pose_error_mean_base_mm"),
+        ("  of it the mount (base)", "mount_part_base_mm"),
+        ("  of it the arm (base)", "arm_part_base_mm"),
+    ):
+        values = np.array([r[key] for r in rows])
+        results[key] = {"mean": values.mean(axis=0).tolist(), "sd": values.std(axis=0).tolist()}
+        print(
+            f"{label_:<42} mean {' '.join(f'{v:+.3f}' for v in values.mean(axis=0))} mm, sd over views "
+            f"{' '.join(f'{v:.3f}' for v in values.std(axis=0))}"
+        )
+    return results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("demo_out", type=Path)
+    parser.add_argument("--step", default="refined")
+    parser.add_argument("--cache", type=Path, help="an .npz for the extracted points (made if missing)")
+    parser.add_argument("--views", action="store_true", help="print the per-view table")
+    parser.add_argument("--json", type=Path, help="write the figures here")
+    args = parser.parse_args()
+    from cellctl.cell.replay import session_config
+    from cellctl.cell.simcell import SimScene, true_camera_in_tcp
+    from cellctl.geometry import apply_transform, invert_transform, transform_difference
+    from cellctl.reconstruction.georeference import read_camera_mount
+
+    sessions = sorted(args.demo_out.glob("sessions/*-scan-and-plan"))
+    if not sessions or not (args.demo_out / "scene.yaml").is_file():
+        raise SystemExit(f"{args.demo_out}: expected a demo output (sessions/*-scan-and-plan and scene.yaml)")
+    session = sessions[-1]
+    config = session_config(session)
+    crossings = np.asarray(SimScene(str(args.demo_out / "scene.yaml")).truth()["grid_points_m"], float)
+    camera = config.cameras[0]
+    calibrated = np.asarray(read_camera_mount(session / "calibration" / f"{camera.name}.json").matrix, float)
+    true_mount = np.asarray(true_camera_in_tcp(camera), float)
+    found = extracted(session, args.step, config, args.cache)
+    reported = reported_flanges(session, args.step)
+    error = twin_arm_error(config.sim.seed)
+    base, flange, rest = error.frame_parts()
+    print(
+        f"{session.name}, step {args.step}: {len(found)} views; sim.seed {config.sim.seed}: the arm twin's lengths "
+        f"a1 a2 c1 c2 c3 c4 {' '.join(f'{v * 1000:+.3f}' for v in error.lengths_m)} mm, joint offsets "
+        f"{' '.join(f'{v * 1000:+.3f}' for v in error.offsets_rad)} mrad",
+        flush=True,
+    )
+    results: dict[str, Any] = {}
+    for frame, mounts, physical, truth in (
+        ("world", {"calibrated": calibrated, "true": true_mount}, true_flanges(reported, error), crossings),
+        (
+            "controller",
+            {"calibrated": calibrated, "true": flange @ true_mount},
+            true_flanges(reported, rest),
+            apply_transform(invert_transform(base), crossings),
+        ),
+    ):
+        t, r = transform_difference(calibrated, mounts["true"])
+        label = f"{frame} frame: the calibrated mount {t * 1000:.3f} mm / {r * 1000:.3f} mrad off the true one" + (
+            " (F @ true: the flange frame the controller's poses carry)" if frame == "controller" else ""
+        )
+        results[frame] = decompose(found, reported, physical, mounts, truth, config, label)
+        if args.views:
+            for row in results[frame]["views"]:
+                print(
+                    f"{row['view']} {row['points']:3d} pts  extraction (camera) "
+                    f"{' '.join(f'{v:+.2f}' for v in row['extraction_mean_camera_mm'])}  pose (base) "
+                    f"{' '.join(f'{v:+.2f}' for v in row['pose_error_mean_base_mm'])} "
+                    f"(normal {row['pose_error_normal_mm']:+.2f})  mount "
+                    f"{' '.join(f'{v:+.2f}' for v in row['mount_part_base_mm'])}  arm "
+                    f"{' '.join(f'{v:+.2f}' for v in row['arm_part_base_mm'])}"
+                )
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
