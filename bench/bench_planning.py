@@ -93,10 +93,16 @@ def main() -> None:
     rng = np.random.default_rng(0)
     low, high = kinematics.JOINT_LIMITS_RAD[:, 0], kinematics.JOINT_LIMITS_RAD[:, 1]
     poses = kinematics.fk(rng.uniform(low, high, (10000, 6)))
-    ik_s, _ = _time(lambda: kinematics.ik_batch(poses))
-    clearance_s, _ = _time(lambda: model.clearance_batch(rng.uniform(low, high, (2000, 6))))
-    print(f"   IK: 10000 poses x 8 branches in {ik_s * 1000:.0f} ms ({ik_s / 10000 * 1e6:.1f} us a pose)")
-    print(f"   clearance: 2000 configurations in {clearance_s * 1000:.0f} ms ({clearance_s / 2000 * 1e6:.0f} us each)")
+    ik_s, _ = _time(lambda: kinematics.ik_batch(poses), label="ik")
+    clearance_s, _ = _time(lambda: model.clearance_batch(rng.uniform(low, high, (2000, 6))), label="clearance")
+    print(
+        f"   IK: 10000 poses x 8 branches in {ik_s * 1000:.0f} ms ({ik_s / 10000 * 1e6:.1f} us a pose; "
+        f"CPU {CPU_S['ik'] * 1000:.0f} ms)"
+    )
+    print(
+        f"   clearance: 2000 configurations in {clearance_s * 1000:.0f} ms ({clearance_s / 2000 * 1e6:.0f} us each; "
+        f"CPU {CPU_S['clearance'] * 1000:.0f} ms)"
+    )
 
 
 if __name__ == "__main__":
