@@ -8,17 +8,20 @@ and without the refinement, against the truth. Compute time for 20 poses is spli
 
 from __future__ import annotations
 
+import functools
 import json
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from bench.timing import best_of
 from cellctl.calibration.closed_form import METHODS
-from cellctl.calibration.handeye import observe, solve
-from cellctl.formats import read_calibration_dataset
+from cellctl.calibration.handeye import CalibrationResult, ViewObservation, observe, solve
+from cellctl.formats import CameraModel, read_calibration_dataset
 from cellctl.geometry import transform_difference
 
 CACHE = Path(tempfile.gettempdir()) / "cellctl-bench-calibrate-v1"
@@ -30,7 +33,7 @@ DATASETS = [
 ]
 
 
-def _dataset(mount: str, kind: str, seed: int) -> tuple[Path, dict]:
+def _dataset(mount: str, kind: str, seed: int) -> tuple[Path, dict[str, Any]]:
     folder = CACHE / f"{mount}_{kind}_{seed}"
     truth_path = folder.with_name(folder.name + ".truth.json")
     if not truth_path.exists():
@@ -42,19 +45,25 @@ def _dataset(mount: str, kind: str, seed: int) -> tuple[Path, dict]:
     return folder, json.loads(truth_path.read_text())
 
 
-def _solver(observations, camera, mount, method, rejected):
+def _solver(
+    observations: list[ViewObservation],
+    camera: CameraModel,
+    mount: str,
+    method: str,
+    rejected: list[dict[str, str]],
+) -> Callable[[], CalibrationResult]:
     return lambda: solve(observations, camera, mount, method, refine=True, rejected=rejected)
 
 
 def main() -> None:
-    rows = []
-    timings = []
+    rows: list[tuple[str, str, str, float, float, float, float]] = []
+    timings: list[tuple[str, str, float, float, CalibrationResult]] = []
     for mount, kind, seed in DATASETS:
         folder, truth = _dataset(mount, kind, seed)
         dataset = read_calibration_dataset(folder)
         key = "camera_in_tcp" if mount == "eye_in_hand" else "camera_in_base"
         true_x = np.array(truth[key])
-        detect_s, (observations, rejected) = best_of(3, lambda d=dataset: observe(d))
+        detect_s, (observations, rejected) = best_of(3, functools.partial(observe, dataset))
         for method in METHODS:
             closed = solve(observations, dataset.camera, mount, method, refine=False, rejected=rejected)
             solve_s, refined = best_of(3, _solver(observations, dataset.camera, mount, method, rejected))
@@ -85,7 +94,7 @@ def main() -> None:
     _repeatability_and_spheres(timings[0][4])
 
 
-def _repeatability_and_spheres(first) -> None:
+def _repeatability_and_spheres(first: CalibrationResult) -> None:
     """The paper's stability test (a second calibration with fresh noise, compared against 3 sigma)
     and its three-sphere validation with the first calibration."""
     from cellctl.calibration import compare_calibrations
@@ -93,7 +102,8 @@ def _repeatability_and_spheres(first) -> None:
     from cellctl.formats import read_capture
 
     folder, _ = _dataset("eye_in_hand", "checkerboard", 201)
-    second = solve(*_observed(folder), "eye_in_hand")
+    observations, camera = _observed(folder)
+    second = solve(observations, camera, "eye_in_hand")
     report = compare_calibrations(first.to_json(), second.to_json())
     dt = ", ".join(f"{v * 1e3:+.3f}" for v in report["delta_translation_m"])
     bt = ", ".join(f"{v * 1e3:.3f}" for v in report["bound_translation_m"])
@@ -116,7 +126,7 @@ def _repeatability_and_spheres(first) -> None:
     )
 
 
-def _observed(folder: Path):
+def _observed(folder: Path) -> tuple[list[ViewObservation], CameraModel]:
     dataset = read_calibration_dataset(folder)
     observations, rejected = observe(dataset)
     return observations, dataset.camera
