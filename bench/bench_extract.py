@@ -37,7 +37,7 @@ STAGES = (
     ("robust", "seen_crossings", 0),
     ("robust", "local_background", 1),
     ("robust", "frame_phasors", 1),
-    ("robust", "halo", 1),
+    ("robust", "halo_reduced", 1),
     ("robust", "front_depth", 1),
     ("depth", "bar_line_depth", 2),
     ("depth", "unmixed_depth", 2),

@@ -2,17 +2,28 @@
 percentile (np.percentile), nearest (a full sort of the distances), _enlarge (cv2.INTER_NEAREST),
 edge_spread_fast (bilinear interpolation of edge_table read directly), bar_profile's table built row by row
 (the whole at once), corrected_depth (its masked formula), the 2 x 2 pools (the blocks' extremes),
-nanmedian_rows (np.nanmedian), cross_rows (np.cross)."""
+nanmedian_rows (np.nanmedian), cross_rows (np.cross); and to rounding: the halo read from its reduced image
+(the enlarged one), unmixed_depth's later passes on the eligible pixels (on the whole disc)."""
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from cellctl.perception.common import nearest, percentile
-from cellctl.perception.lens import TABLE_REACH_PX, TABLE_STEP_PX, edge_angles, edge_spread_fast, edge_table
+from cellctl.perception.lens import (
+    TABLE_REACH_PX,
+    TABLE_STEP_PX,
+    edge_angles,
+    edge_spread_fast,
+    edge_table,
+    halo,
+    halo_reduced,
+)
 from cellctl.perception.robust import _enlarge
 
 
@@ -149,3 +160,37 @@ def test_cross_rows_is_numpys_cross() -> None:
     for scale in (1e-6, 1.0, 1e4):
         a, b = rng.normal(size=(300, 3)) * scale, rng.normal(size=(300, 3))
         assert np.array_equal(cross_rows(a, b), np.cross(a, b))
+
+
+def test_the_reduced_halo_read_at_pixels_is_the_enlarged_one() -> None:
+    # HaloImage.at enlarges as cv2.INTER_LINEAR does (in double precision: float32 rounding apart),
+    # padded images (sizes not a multiple of the factor) and factor 1 included
+    rng = np.random.default_rng(8)
+    for shape, sigma in (((480, 640), 40.0), ((97, 131), 25.0), ((40, 50), 5.0)):
+        image = (rng.random(shape) * np.exp(2j * np.pi * rng.random(shape))).astype(np.complex64)
+        full = halo(image, sigma)
+        rows, cols = np.divmod(np.arange(image.size), shape[1])
+        read = halo_reduced(image, sigma).at(cols, rows).reshape(shape)
+        assert np.abs(read - full).max() <= 2e-6 * np.abs(full).max(), (shape, sigma)
+        assert np.abs(read - full).max() > 0 or sigma < 8  # not the same code: float64 against float32
+
+
+def test_unmixed_depth_on_the_eligible_pixels_is_the_whole_discs() -> None:
+    # the width passes after the first on the pixels it left eligible (depth._eligible) give the
+    # figures of the passes over the whole disc, up to rounding (the same pixels are chosen)
+    from cellctl.formats import read_capture
+    from cellctl.perception import depth, extract_grid_points
+
+    capture = read_capture(Path(__file__).parent / "data" / "capture_planar")
+    camera = dataclasses.replace(capture.camera, psf_sigma_px=0.6, stray_share=0.02, halo_sigma_px=30.0)
+    pruned = extract_grid_points(capture.depth_m, camera, 0.05, "robust", 0.004, capture.intensity)
+    prune_beta = depth.PRUNE_BETA
+    try:
+        depth.PRUNE_BETA = np.inf  # every measured pixel eligible: the whole disc
+        whole = extract_grid_points(capture.depth_m, camera, 0.05, "robust", 0.004, capture.intensity)
+    finally:
+        depth.PRUNE_BETA = prune_beta
+    assert len(whole.points_m) >= 100 and whole.sigma_m is not None and pruned.sigma_m is not None
+    assert whole.points_m.shape == pruned.points_m.shape
+    assert np.abs(pruned.points_m - whole.points_m).max() < 1e-12
+    assert np.abs(pruned.sigma_m - whole.sigma_m).max() < 1e-12

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from cellctl.formats import CameraModel
 from cellctl.perception.common import MIN_GAP_M, nanmedian_rows, pixels_to_rays
-from cellctl.perception.lens import Lens, edge_angles, stripe_coverage
+from cellctl.perception.lens import HaloImage, Lens, edge_angles, stripe_coverage
 
 AMPLITUDE_SHARE = 0.9  # core pixels darker than this share of the front bar's brightest are mixed
 # depth of a crossing from the disc's pixels: the mean of a few of them, (bar px - 1)^2 many (at least
@@ -417,7 +417,7 @@ class Surroundings:
     ray_m: NDArray[np.float64]
     phasor: NDArray[np.complex128] | None
     lens: Lens
-    halo_image: NDArray[np.complexfloating[Any, Any]] | None
+    halo_image: NDArray[np.complexfloating[Any, Any]] | HaloImage | None
     bar_m: float
     bar_known: bool = True
 
@@ -429,8 +429,17 @@ def without_halo(
     share = around.lens.stray_share
     if share <= 0 or around.halo_image is None:
         return phasor
-    halo_at = np.take(around.halo_image, rows * around.halo_image.shape[1] + cols)  # flat: quicker than [rows, cols]
+    halo_at = halo_values(around.halo_image, cols, rows)
     return cast(NDArray[np.complex128], (phasor - share * halo_at) / (1.0 - share))
+
+
+def halo_values(
+    image: NDArray[np.complexfloating[Any, Any]] | HaloImage, cols: NDArray[Any], rows: NDArray[Any]
+) -> NDArray[np.complexfloating[Any, Any]]:
+    """The halo image (full size, or a HaloImage: enlarged only here) at integer pixels (cols, rows)."""
+    if isinstance(image, HaloImage):
+        return image.at(cols, rows)
+    return cast(NDArray[np.complexfloating[Any, Any]], np.take(image, rows * image.shape[1] + cols))  # flat: quicker
 
 
 def unmixed_depth(
@@ -503,7 +512,7 @@ def unmixed_depth(
     back_lag = np.exp(1j * wavenumber * gap_m * inv_cos)
     unturn = np.exp(-1j * wavenumber * reference)[:, None]
     columns = profile_offsets(across[0])  # the front bar's profile: its table columns
-    for _ in range(WIDTH_PASSES):
+    for width_pass in range(WIDTH_PASSES):
         front = stripe_coverage(across[0], nx[0], ny[0], width_px, lens.psf_sigma_px, angles[0])
         back = stripe_coverage(across[1], nx[1], ny[1], width_px, lens.psf_sigma_px, angles[1])
         beta = (1.0 - front) * (1.0 - back)
@@ -528,7 +537,46 @@ def unmixed_depth(
         known = np.isfinite(estimate) & (estimate > 0)
         width = np.where(known, around.bar_m * focal_px / np.where(known, estimate, 1.0), bar_px)
         width_px = width[:, None]
+        if width_pass == 0 and WIDTH_PASSES > 1:
+            # the later passes only on the pixels this one left eligible (_eligible: their order kept)
+            pick = _eligible(measured, front_share, beta, least)
+            if pick is not None:
+                across = [_take_rows(a, pick) for a in across]
+                phasor, inv_cos, z, brightness, back_lag = (
+                    _take_rows(a, pick) for a in (phasor, inv_cos, z, brightness, back_lag)
+                )
+                measured = _take_rows(measured, pick)
+                slope = slope if np.ndim(slope) == 0 else _take_rows(np.asarray(slope), pick)
+                columns = (_take_rows(columns[0], pick), _take_rows(columns[1], pick), _take_rows(columns[2], pick))
+                nx = [np.broadcast_to(n, pick.shape) for n in (nx[0][:, :1], nx[1][:, :1])]
+                ny = [np.broadcast_to(n, pick.shape) for n in (ny[0][:, :1], ny[1][:, :1])]
     return estimate, _sigma(z_pixel, weight, estimate, z - slope, chosen)
+
+
+# unmixed_depth's passes after the first run on the disc pixels the first left eligible: measured, with a
+# front share at least FRONT_SHARE - PRUNE_SHARE and a background share within BETA_SLACK + PRUNE_BETA of
+# the least (a pass's width moves by a few per cent, a pixel's shares by under 0.05: the same pixels are
+# chosen, so the same figures up to rounding)
+PRUNE_BETA = 0.15
+PRUNE_SHARE = 0.1
+
+
+def _eligible(
+    measured: NDArray[np.bool_], front_share: NDArray[np.float64], beta: NDArray[np.float64], least: NDArray[np.float64]
+) -> NDArray[np.intp] | None:
+    """(N, K) flat indices into (N, P) disc arrays: each row's eligible pixels first (disc order),
+    padded with its others up to the most eligible of any row; None where that is the whole disc."""
+    keep = measured & (front_share >= FRONT_SHARE - PRUNE_SHARE) & (beta <= least + BETA_SLACK + PRUNE_BETA)
+    count = int(keep.sum(axis=1).max()) if len(keep) else 0
+    if count >= keep.shape[1]:
+        return None
+    order = np.argsort(~keep, axis=1, kind="stable")[:, : max(count, 1)]
+    return cast(NDArray[np.intp], order + keep.shape[1] * np.arange(len(keep))[:, None])
+
+
+def _take_rows(values: NDArray[Any], pick: NDArray[np.intp]) -> NDArray[Any]:
+    """values (N, P) at _eligible's flat indices pick (N, K)."""
+    return np.ascontiguousarray(values).ravel().take(pick)
 
 
 PROFILE_HALF_WIDTHS_PX = np.arange(0.25, 10.0001, 0.05)  # bar_profile's table: half widths ...
@@ -712,7 +760,7 @@ def _halo_free_depth(
     share, image = around.lens.stray_share, around.halo_image
     if share <= 0 or image is None:
         return cast(NDArray[np.float64], np.asarray(z_m, np.float64))
-    shift = halo_shift_m(phasor, np.take(image, rows_c * image.shape[1] + cols_c), share, mixing_range_m(around.camera))
+    shift = halo_shift_m(phasor, halo_values(image, cols_c, rows_c), share, mixing_range_m(around.camera))
     return cast(NDArray[np.float64], np.where(np.abs(phasor) > 0, z_m + shift / inv_cos, z_m))
 
 

@@ -158,7 +158,55 @@ def halo(image: NDArray[np.complexfloating[Any, Any]], sigma_px: float) -> NDArr
     Computed on an image reduced by an integer factor f ~ sigma / 4 (block means over the image
     padded with zeros to a multiple of f, a Gaussian whose variance less the blocks' f^2 / 12 is
     sigma^2, enlarged back with pixel centres aligned): within 0.5 % of the full-resolution blur and
-    a fraction of its cost."""
+    a fraction of its cost. (halo_reduced: the same before the enlargement, read where needed.)"""
+    reduced = halo_reduced(image, sigma_px)
+    height, width = reduced.shape
+    rows, cols = reduced.planes[0].shape[0] * reduced.factor, reduced.planes[0].shape[1] * reduced.factor
+    parts = [
+        cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR)[:height, :width] for small in reduced.planes
+    ]
+    # (real, imag) pairs of float32 are a complex64 image: cv2.merge interleaves them at once
+    return cv2.merge(parts).view(np.complex64)[..., 0]
+
+
+@dataclass(frozen=True)
+class HaloImage:
+    """halo()'s H * image before its enlargement to full size: the blurred block means (planes: real and
+    imaginary, float32, factor times smaller than the padded image) and the full image's shape. at()
+    gives the full image's values at some pixels, enlarged as cv2.INTER_LINEAR enlarges (pixel centres
+    aligned, edges clamped; in double precision, so within float32 rounding of halo()'s): a frame's
+    depth estimate reads a few thousand of its 300 000 pixels."""
+
+    planes: tuple[NDArray[np.float32], NDArray[np.float32]]
+    factor: int
+    shape: tuple[int, int]
+
+    def at(self, cols: NDArray[Any], rows: NDArray[Any]) -> NDArray[np.complex128]:
+        """The halo at integer pixels (cols, rows) of the full image (any shape, inside the image)."""
+        small_rows, small_cols = self.planes[0].shape
+        x0, fx = _linear_source(np.asarray(cols), self.factor, small_cols)
+        y0, fy = _linear_source(np.asarray(rows), self.factor, small_rows)
+        x1, y1 = np.minimum(x0 + 1, small_cols - 1), np.minimum(y0 + 1, small_rows - 1)
+        out = np.empty(np.shape(cols), np.complex128)
+        for part, plane in zip((out.real, out.imag), self.planes, strict=True):
+            flat = plane.ravel()
+            top = flat.take(y0 * small_cols + x0) * (1.0 - fx) + flat.take(y0 * small_cols + x1) * fx
+            low = flat.take(y1 * small_cols + x0) * (1.0 - fx) + flat.take(y1 * small_cols + x1) * fx
+            part[...] = top * (1.0 - fy) + low * fy
+        return out
+
+
+def _linear_source(index: NDArray[Any], factor: int, size: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """cv2.INTER_LINEAR's source pixel and share of the next for full-size pixels index of an image
+    enlarged factor times from size pixels: (i + 0.5) / factor - 0.5, clamped to the source's edges."""
+    source = (index + 0.5) * (1.0 / factor) - 0.5
+    low = np.floor(source)
+    share = np.where((low < 0) | (low >= size - 1), 0.0, source - low)
+    return np.clip(low, 0, size - 1).astype(np.int64), share
+
+
+def halo_reduced(image: NDArray[np.complexfloating[Any, Any]], sigma_px: float) -> HaloImage:
+    """halo()'s H * image at its reduced resolution (HaloImage)."""
     height, width = image.shape
     factor = max(1, int(sigma_px // 4))
     rows, cols = -(-height // factor) * factor, -(-width // factor) * factor
@@ -167,17 +215,16 @@ def halo(image: NDArray[np.complexfloating[Any, Any]], sigma_px: float) -> NDArr
     else:
         planes = [np.ascontiguousarray(image.real, np.float32), np.ascontiguousarray(image.imag, np.float32)]
     sigma_small = math.sqrt(max(sigma_px**2 - (factor**2 - 1) / 12.0, 0.25)) / factor
-    parts = []
+    parts: list[NDArray[np.float32]] = []
     for part in planes:
         if (rows, cols) != (height, width):
             padded = np.zeros((rows, cols), np.float32)
             padded[:height, :width] = part
             part = padded
         small = cv2.resize(part, (cols // factor, rows // factor), interpolation=cv2.INTER_AREA)  # block means
-        small = cv2.GaussianBlur(small, (0, 0), sigma_small, borderType=cv2.BORDER_CONSTANT)
-        parts.append(cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR)[:height, :width])
-    # (real, imag) pairs of float32 are a complex64 image: cv2.merge interleaves them at once
-    return cv2.merge(parts).view(np.complex64)[..., 0]
+        blurred = cv2.GaussianBlur(small, (0, 0), sigma_small, borderType=cv2.BORDER_CONSTANT)
+        parts.append(cast("NDArray[np.float32]", blurred))
+    return HaloImage((parts[0], parts[1]), factor, (height, width))
 
 
 @dataclass(frozen=True)

@@ -55,7 +55,7 @@ from cellctl.perception.common import (
 )
 from cellctl.perception.crossings import TURNS_DEG, Crossings, fit_crossings
 from cellctl.perception.depth import Surroundings, frame_phasors, front_depth, local_background
-from cellctl.perception.lens import Lens, halo
+from cellctl.perception.lens import HaloImage, Lens, halo_reduced
 
 FAR_M = 100.0  # depth given to pixels without a measurement: nothing is behind them
 NOISE_SIGMAS = 5.0  # a bar stands MIN_GAP_M and this many sigmas of the local depth noise in front of its background
@@ -637,9 +637,10 @@ def seen_crossings(
     if amplitude is not None and amplitude.ndim == 3:
         amplitude = amplitude.mean(axis=2, dtype=np.float32)
     background_m, background = local_background(depth_m, amplitude, evidence, centres, local_dirs, pitch_px, camera)
-    halo_image = None
+    halo_image: HaloImage | None = None
     if amplitude is not None and lens.stray_share > 0:
-        halo_image = halo(frame_phasors(depth_m, amplitude, camera), lens.halo_sigma_px)
+        # kept reduced: the depth estimate reads it at a few thousand pixels (HaloImage.at)
+        halo_image = halo_reduced(frame_phasors(depth_m, amplitude, camera), lens.halo_sigma_px)
     around = Surroundings(camera, background_m, background, lens, halo_image, bar_m, bar_diameter_m is not None)
     z_m, front, sigma_z = front_depth(depth_m, centres, local_dirs, pitch_px, bar_px, amplitude, focal, around)
     measured = np.isfinite(z_m)
