@@ -158,15 +158,32 @@ def halo(image: NDArray[np.complexfloating[Any, Any]], sigma_px: float) -> NDArr
     Computed on an image reduced by an integer factor f ~ sigma / 4 (block means over the image
     padded with zeros to a multiple of f, a Gaussian whose variance less the blocks' f^2 / 12 is
     sigma^2, enlarged back with pixel centres aligned): within 0.5 % of the full-resolution blur and
-    a fraction of its cost. (halo_reduced: the same before the enlargement, read where needed.)"""
-    reduced = halo_reduced(image, sigma_px)
-    height, width = reduced.shape
-    rows, cols = reduced.planes[0].shape[0] * reduced.factor, reduced.planes[0].shape[1] * reduced.factor
-    parts = [
-        cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR)[:height, :width] for small in reduced.planes
-    ]
+    a fraction of its cost. (halo_reduced: the same up to float32 rounding, not enlarged.)"""
+    height, width = image.shape
+    factor, rows, cols, sigma_small = _reduction(height, width, sigma_px)
+    if image.dtype == np.complex64 and image.flags.c_contiguous:  # interleaved pairs: split at once
+        planes = cv2.split(image.view(np.float32).reshape(height, width, 2))
+    else:
+        planes = [np.ascontiguousarray(image.real, np.float32), np.ascontiguousarray(image.imag, np.float32)]
+    parts = []
+    for part in planes:
+        if (rows, cols) != (height, width):
+            padded = np.zeros((rows, cols), np.float32)
+            padded[:height, :width] = part
+            part = padded
+        small = cv2.resize(part, (cols // factor, rows // factor), interpolation=cv2.INTER_AREA)  # block means
+        small = cv2.GaussianBlur(small, (0, 0), sigma_small, borderType=cv2.BORDER_CONSTANT)
+        parts.append(cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR)[:height, :width])
     # (real, imag) pairs of float32 are a complex64 image: cv2.merge interleaves them at once
     return cv2.merge(parts).view(np.complex64)[..., 0]
+
+
+def _reduction(height: int, width: int, sigma_px: float) -> tuple[int, int, int, float]:
+    """halo()'s reduction of an image (height, width): the factor f, the padded size (rows, cols) and
+    the reduced Gaussian's sigma."""
+    factor = max(1, int(sigma_px // 4))
+    rows, cols = -(-height // factor) * factor, -(-width // factor) * factor
+    return factor, rows, cols, math.sqrt(max(sigma_px**2 - (factor**2 - 1) / 12.0, 0.25)) / factor
 
 
 @dataclass(frozen=True)
@@ -175,25 +192,37 @@ class HaloImage:
     imaginary, float32, factor times smaller than the padded image) and the full image's shape. at()
     gives the full image's values at some pixels, enlarged as cv2.INTER_LINEAR enlarges (pixel centres
     aligned, edges clamped; in double precision, so within float32 rounding of halo()'s): a frame's
-    depth estimate reads a few thousand of its 300 000 pixels."""
+    depth estimate reads a few thousand of its 300 000 pixels. (wide: the planes enlarged along the
+    rows only, complex, (reduced rows, full width); rows: each full row's source row and share of the
+    next, as _linear_source gives them.)"""
 
     planes: tuple[NDArray[np.float32], NDArray[np.float32]]
     factor: int
     shape: tuple[int, int]
+    wide: NDArray[np.complex128]
+    rows: tuple[NDArray[np.int64], NDArray[np.float64]]
+
+    @classmethod
+    def of(
+        cls, planes: tuple[NDArray[np.float32], NDArray[np.float32]], factor: int, shape: tuple[int, int]
+    ) -> HaloImage:
+        """The reduced planes with their enlargement along the rows done (a few per cent of the whole)."""
+        small_rows, small_cols = planes[0].shape
+        x0, fx = _linear_source(np.arange(shape[1]), factor, small_cols)
+        x1 = np.minimum(x0 + 1, small_cols - 1)
+        small = planes[0].astype(np.float64) + 1j * planes[1].astype(np.float64)
+        wide = small[:, x0] * (1.0 - fx) + small[:, x1] * fx
+        return cls(
+            planes, factor, shape, np.ascontiguousarray(wide), _linear_source(np.arange(shape[0]), factor, small_rows)
+        )
 
     def at(self, cols: NDArray[Any], rows: NDArray[Any]) -> NDArray[np.complex128]:
         """The halo at integer pixels (cols, rows) of the full image (any shape, inside the image)."""
-        small_rows, small_cols = self.planes[0].shape
-        x0, fx = _linear_source(np.asarray(cols), self.factor, small_cols)
-        y0, fy = _linear_source(np.asarray(rows), self.factor, small_rows)
-        x1, y1 = np.minimum(x0 + 1, small_cols - 1), np.minimum(y0 + 1, small_rows - 1)
-        out = np.empty(np.shape(cols), np.complex128)
-        for part, plane in zip((out.real, out.imag), self.planes, strict=True):
-            flat = plane.ravel()
-            top = flat.take(y0 * small_cols + x0) * (1.0 - fx) + flat.take(y0 * small_cols + x1) * fx
-            low = flat.take(y1 * small_cols + x0) * (1.0 - fx) + flat.take(y1 * small_cols + x1) * fx
-            part[...] = top * (1.0 - fy) + low * fy
-        return out
+        y0, fy = self.rows[0].take(rows), self.rows[1].take(rows)
+        width = self.wide.shape[1]
+        top = y0 * width + cols
+        low = np.minimum(y0 + 1, self.wide.shape[0] - 1) * width + cols
+        return cast(NDArray[np.complex128], self.wide.take(top) * (1.0 - fy) + self.wide.take(low) * fy)
 
 
 def _linear_source(index: NDArray[Any], factor: int, size: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
@@ -206,25 +235,23 @@ def _linear_source(index: NDArray[Any], factor: int, size: int) -> tuple[NDArray
 
 
 def halo_reduced(image: NDArray[np.complexfloating[Any, Any]], sigma_px: float) -> HaloImage:
-    """halo()'s H * image at its reduced resolution (HaloImage)."""
+    """halo()'s H * image at its reduced resolution (HaloImage), the real and imaginary parts reduced
+    and blurred as one two-channel image: a fifth of the time of two planes split apart, the same up to
+    float32 rounding (halo() keeps the planes apart: the optics measurement's figures to the bit)."""
     height, width = image.shape
-    factor = max(1, int(sigma_px // 4))
-    rows, cols = -(-height // factor) * factor, -(-width // factor) * factor
-    if image.dtype == np.complex64 and image.flags.c_contiguous:  # interleaved pairs: split at once
-        planes = cv2.split(image.view(np.float32).reshape(height, width, 2))
+    factor, rows, cols, sigma_small = _reduction(height, width, sigma_px)
+    if image.dtype == np.complex64 and image.flags.c_contiguous:  # interleaved (real, imag) pairs already
+        pairs = image.view(np.float32).reshape(height, width, 2)
     else:
-        planes = [np.ascontiguousarray(image.real, np.float32), np.ascontiguousarray(image.imag, np.float32)]
-    sigma_small = math.sqrt(max(sigma_px**2 - (factor**2 - 1) / 12.0, 0.25)) / factor
-    parts: list[NDArray[np.float32]] = []
-    for part in planes:
-        if (rows, cols) != (height, width):
-            padded = np.zeros((rows, cols), np.float32)
-            padded[:height, :width] = part
-            part = padded
-        small = cv2.resize(part, (cols // factor, rows // factor), interpolation=cv2.INTER_AREA)  # block means
-        blurred = cv2.GaussianBlur(small, (0, 0), sigma_small, borderType=cv2.BORDER_CONSTANT)
-        parts.append(cast("NDArray[np.float32]", blurred))
-    return HaloImage((parts[0], parts[1]), factor, (height, width))
+        pairs = np.stack([image.real, image.imag], axis=-1).astype(np.float32)
+    if (rows, cols) != (height, width):
+        padded = np.zeros((rows, cols, 2), np.float32)
+        padded[:height, :width] = pairs
+        pairs = padded
+    small = cv2.resize(pairs, (cols // factor, rows // factor), interpolation=cv2.INTER_AREA)  # block means
+    small = cv2.GaussianBlur(small, (0, 0), sigma_small, borderType=cv2.BORDER_CONSTANT)
+    real, imag = cv2.split(small)
+    return HaloImage.of((cast("NDArray[np.float32]", real), cast("NDArray[np.float32]", imag)), factor, (height, width))
 
 
 @dataclass(frozen=True)
