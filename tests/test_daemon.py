@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 import pytest
+from harness import wait_until
 from modbus_wire import WAIT_S, replies, write_register
 
 from cellctl.cell.daemon import Alarm, Daemon, Devices
@@ -395,13 +396,6 @@ def test_cellctl_run_refuses_a_sessions_folder_or_scene_it_cannot_use_before_sta
     assert result.returncode == 2 and "Traceback" not in result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"cellctl run: {message}")  # no twin or PLC link started first
-
-
-def wait_until(condition, timeout_s: float = 5.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f"{what} not reached within {timeout_s:g} s"
-        time.sleep(0.005)
 
 
 def test_reset_and_stop_in_one_segment_during_execute_are_both_answered_and_the_stop_is_taken(cell):

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -16,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from harness import free_port, wait_until
 
 from cellctl.cell.daemon import Alarm
 from cellctl.cell.demo import install_calibration, running_cell
@@ -28,14 +28,6 @@ pytestmark = pytest.mark.slow
 
 SMALL_MESH = "mesh_curved"  # 1.2 x 0.8 m: fewer refined views than the demo's 2.5 m² mesh
 SLOW_ROBOT = ("sim.time_scale=0.2", "cameras.0.timeout_s=1.0", "plc.heartbeat_timeout_s=1.0")
-
-
-def wait_for(predicate, timeout_s: float = 30.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.01)
 
 
 def captures_of(folder: Path) -> list[Path]:
@@ -62,7 +54,7 @@ def captured(running) -> int:
 def test_camera_lost_mid_scan_aborts_with_the_camera_alarm_and_keeps_the_captures(tmp_path, sim_calibration):
     with running_cell(tmp_path, overrides=SLOW_ROBOT, scene=SMALL_MESH, calibration=sim_calibration) as running:
         running.start_recipe(1)
-        wait_for(lambda: captured(running) >= 3, what="three captures")
+        wait_until(lambda: captured(running) >= 3, 30, what="three captures")
         running.cell.camera_twins["cam0"].kill()  # the cable is pulled
         running.client.wait_state(State.ABORTED, 60)
         assert running.client.inputs()[3] == Alarm.CAMERA
@@ -76,7 +68,7 @@ def test_camera_lost_mid_scan_aborts_with_the_camera_alarm_and_keeps_the_capture
 def test_robot_socket_drop_mid_move_aborts_with_the_robot_alarm(tmp_path, sim_calibration):
     with running_cell(tmp_path, overrides=SLOW_ROBOT, scene=SMALL_MESH, calibration=sim_calibration) as running:
         running.start_recipe(1)
-        wait_for(lambda: captured(running) >= 2, what="two captures")
+        wait_until(lambda: captured(running) >= 2, 30, what="two captures")
         running.cell.robot_twin.faults.drop_during_move = True
         running.client.wait_state(State.ABORTED, 30)
         assert running.client.inputs()[3] == Alarm.ROBOT
@@ -90,7 +82,7 @@ def test_hold_abort_and_heartbeat_loss_mid_move_leave_the_robot_standing(tmp_pat
     with running_cell(tmp_path, overrides=SLOW_ROBOT, scene=SMALL_MESH, calibration=sim_calibration) as running:
         controller, client = running.cell.robot_twin.controller, running.client
         running.start_recipe(1)
-        wait_for(lambda: captured(running) >= 1 and controller.moving, what="a move")
+        wait_until(lambda: captured(running) >= 1 and controller.moving, 30, what="a move")
         client.command(Command.HOLD)
         client.wait_state(State.HELD, 5)
         assert not controller.moving
@@ -98,9 +90,9 @@ def test_hold_abort_and_heartbeat_loss_mid_move_leave_the_robot_standing(tmp_pat
         time.sleep(1.0)
         assert captured(running) == held and not controller.moving
         client.command(Command.UNHOLD)
-        wait_for(lambda: captured(running) > held, what="the scan to go on")
+        wait_until(lambda: captured(running) > held, 30, what="the scan to go on")
 
-        wait_for(lambda: controller.moving, what="a move")
+        wait_until(lambda: controller.moving, 30, what="a move")
         client.stop_heartbeat()  # the PLC goes quiet
         client.wait_state(State.SUSPENDED, 10)
         assert client.inputs()[3] == Alarm.HEARTBEAT and not controller.moving
@@ -108,7 +100,7 @@ def test_hold_abort_and_heartbeat_loss_mid_move_leave_the_robot_standing(tmp_pat
         client.command(Command.UNSUSPEND)
         client.wait_state(State.EXECUTE, 5)
 
-        wait_for(lambda: controller.moving, what="a move")
+        wait_until(lambda: controller.moving, 30, what="a move")
         client.command(Command.ABORT)
         client.wait_state(State.ABORTED, 5)
         assert not controller.moving
@@ -141,8 +133,8 @@ def test_stop_during_fusion_stops_the_cell_and_keeps_the_captures(tmp_path, monk
         try:
             running.start_recipe(1)
             fusion_step = 1 + [s.action for s in running.daemon.recipes[1].steps].index("fusion")
-            wait_for(in_fusion.is_set, timeout_s=240, what="the fusion step")
-            wait_for(lambda: running.client.inputs()[1] == fusion_step, timeout_s=5, what="the fusion step register")
+            wait_until(in_fusion.is_set, timeout_s=240, what="the fusion step")
+            wait_until(lambda: running.client.inputs()[1] == fusion_step, timeout_s=5, what="the fusion step register")
             running.client.command(Command.STOP)
             running.client.wait_state(State.STOPPED, 5)  # while the fusion is still computing
             assert not running.cell.robot_twin.controller.moving
@@ -155,12 +147,6 @@ def test_stop_during_fusion_stops_the_cell_and_keeps_the_captures(tmp_path, monk
         assert assert_captures_intact(folder) >= 16 + record["results"]["refined_views"]
         time.sleep(0.5)  # the abandoned fusion finishes in the background and is thrown away
         assert not (folder / "spray_path.json").exists()  # nothing after the stop
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def test_daemon_killed_mid_scan_restarts_stopped_with_the_robot_idle_and_the_session_interrupted(
@@ -208,18 +194,18 @@ def test_daemon_killed_mid_scan_restarts_stopped_with_the_robot_idle_and_the_ses
         client.select_recipe(1)
         client.command(Command.START)
         sessions = tmp_path / "sessions"
-        wait_for(lambda: len(list(sessions.glob("0001-*/captures/coarse/*"))) >= 2, 60, "two captures")
-        wait_for(lambda: cell.robot_twin.controller.moving, 30, "a move")
+        wait_until(lambda: len(list(sessions.glob("0001-*/captures/coarse/*"))) >= 2, 60, "two captures")
+        wait_until(lambda: cell.robot_twin.controller.moving, 30, "a move")
         os.killpg(process.pid, signal.SIGKILL)  # no goodbye: no Stop, no session end
         process.wait(10)
         client.close()
-        wait_for(lambda: not cell.robot_twin.controller.moving, 5, "the robot to stop when its client died")
+        wait_until(lambda: not cell.robot_twin.controller.moving, 5, "the robot to stop when its client died")
         (folder,) = sessions.glob("0001-*")
         assert read_session(folder)["status"] == "running"  # as the dead daemon left it
 
         process, client = start_daemon()
         try:
-            wait_for(lambda: client.inputs()[0] == State.STOPPED, 30, "the restarted daemon's state")
+            wait_until(lambda: client.inputs()[0] == State.STOPPED, 30, "the restarted daemon's state")
             assert client.inputs()[3] == Alarm.INTERRUPTED
             assert not cell.robot_twin.controller.moving
             record = read_session(folder)

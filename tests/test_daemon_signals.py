@@ -9,24 +9,18 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from harness import free_port
 
 from cellctl.cell.packml import State
 from cellctl.config import PROJECT_DIR
 
 EXIT_WAIT_S = 60.0  # a bound on the wait (a hang fails the test), not a figure
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def children(pid: int) -> set[int]:

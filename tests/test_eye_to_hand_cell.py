@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-import yaml
+from eye_to_hand_helpers import fixed_camera_config
 
 from cellctl.cell import steps
 from cellctl.cell.daemon import Devices
@@ -26,10 +26,9 @@ from cellctl.cell.recipe import load_recipes
 from cellctl.cell.runner import Gate, StepContext
 from cellctl.cell.session import SessionStore
 from cellctl.cell.simcell import SimScene, SimulatedCell, true_camera_in_base
-from cellctl.config import DEFAULT_CONFIG, load_config
-from cellctl.formats import PoseSet, read_calibration_dataset, read_capture_pose, write_pose_set
-from cellctl.geometry import look_at, matrix_to_quat, transform_difference
-from cellctl.planning.views import make_coarse_pose_set
+from cellctl.config import load_config
+from cellctl.formats import read_calibration_dataset, read_capture_pose
+from cellctl.geometry import transform_difference
 from cellctl.reconstruction.georeference import CameraMount, read_camera_mount
 from drivers.camera.netns import namespaces_available, run_in_namespace
 
@@ -38,39 +37,8 @@ ADDRESS = "127.0.0.2"  # the twin, in the test's own network namespace
 
 pytestmark = pytest.mark.slow
 
-# The fixed camera on a post beside the robot, 1.1 m from the work area's centre, looking at it.
-FIXED_EYE = np.array([0.47, -0.4, 1.4])
-WORK_AREA = np.array([1.47, 0.0, 1.1])
 # the simulator's A1 ChArUco board (drivers.sim.scenes.CHARUCO_A1)
 CHARUCO = TargetParams("charuco", 0.065, None, (12, 9), 0.048, "DICT_6X6_250")
-
-
-def fixed_camera_config(tmp_path: Path) -> Path:
-    raw = yaml.safe_load(DEFAULT_CONFIG.read_text())
-    camera_in_base = look_at(FIXED_EYE, WORK_AREA, up=(0.0, 0.0, 1.0))
-    fixed = {
-        "name": "post",
-        "driver": "sim",
-        "mount": "eye_to_hand",
-        "nominal_camera_in_base": {
-            "pos_m": FIXED_EYE.tolist(),
-            "quat_wxyz": [float(q) for q in matrix_to_quat(camera_in_base[:3, :3])],
-        },
-        "frames_averaged": 1,
-    }
-    raw["cameras"] = [fixed]  # the cell's only camera
-    raw["sessions"] = {"dir": str(tmp_path / "sessions")}
-    poses = make_coarse_pose_set(
-        np.asarray(load_config().cameras[0].nominal_camera_in_tcp.matrix), tuple(WORK_AREA), distance_m=1.1
-    )
-    pick = [5, 6]  # two of the 4 x 4 coarse poses: the fixed camera captures once whatever the robot does
-    names, tcps = tuple(poses.names[i] for i in pick), tuple(poses.tcp_in_base[i] for i in pick)
-    write_pose_set(tmp_path / "coarse.yaml", PoseSet(names, tcps, "tool0"))
-    raw.setdefault("scan", {})["coarse_poses"] = str(tmp_path / "coarse.yaml")
-    raw.setdefault("rerun", {})["serve"] = False
-    path = tmp_path / "cell.yaml"
-    path.write_text(yaml.safe_dump(raw))
-    return path
 
 
 def context(cell: SimulatedCell, config_path: Path, recipe: int) -> tuple[StepContext, Devices]:
@@ -86,7 +54,7 @@ def context(cell: SimulatedCell, config_path: Path, recipe: int) -> tuple[StepCo
 def scenario(tmp_path: Path) -> dict[str, Any]:
     """Calibrate the fixed camera on the board scene, then coarse-scan the mesh with the cell's calibration;
     returns the figures the test checks (run in a namespace with 127.0.0.2)."""
-    config_path = fixed_camera_config(tmp_path)
+    config_path = fixed_camera_config(tmp_path, coarse_picks=(5, 6))  # two coarse poses
     config = load_config(config_path)
     cell = SimulatedCell(config, SimScene("charuco"), camera_address=ADDRESS)
     try:

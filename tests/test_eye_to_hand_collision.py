@@ -11,21 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from eye_to_hand_helpers import POST_EYE, WORK_AREA, post_nominal
 
 from cellctl.config import DEFAULT_CONFIG, load_config
 from cellctl.errors import ConfigError
-from cellctl.geometry import look_at, matrix_to_quat
 from cellctl.planning.collision import CAMERA_BODY_M, CollisionModel
 from cellctl.planning.views import make_coarse_pose_set, plan_coarse_views
-
-EYE = np.array([0.47, -0.4, 1.4])  # beside the robot, 0.62 m from its axis: the forearm sweeps through here
-WORK_AREA = np.array([1.47, 0.0, 1.1])
 
 
 def config_with(tmp_path: Path, **camera: object) -> object:
     raw = yaml.safe_load(DEFAULT_CONFIG.read_text())
-    rotation = look_at(EYE, WORK_AREA, up=(0.0, 0.0, 1.0))[:3, :3]
-    nominal = {"pos_m": EYE.tolist(), "quat_wxyz": [float(q) for q in matrix_to_quat(rotation)]}
+    nominal = post_nominal()
     raw["cameras"].append({"name": "fixed", "mount": "eye_to_hand", "nominal_camera_in_base": nominal, **camera})
     raw["scan"]["coarse_poses"] = str(DEFAULT_CONFIG.parent / "poses" / "coarse.yaml")
     path = tmp_path / "cell.yaml"
@@ -42,11 +38,11 @@ def test_the_post_and_the_body_stand_where_the_config_puts_the_camera(tmp_path):
     config = config_with(tmp_path)
     model = CollisionModel.from_config(config)
     centre, half = _box(model, "fixed_body")
-    assert np.allclose(centre, EYE) and np.allclose(half, CAMERA_BODY_M / 2)
+    assert np.allclose(centre, POST_EYE) and np.allclose(half, CAMERA_BODY_M / 2)
     centre, half = _box(model, "fixed_post")
     bottom, top = centre[2] - half[2], centre[2] + half[2]
-    assert np.allclose(centre[:2], EYE[:2]) and np.allclose(half[:2], 0.06)  # the default 0.12 x 0.12 m
-    assert bottom == pytest.approx(0.0) and EYE[2] - 0.11 < top < EYE[2] - CAMERA_BODY_M / 2  # up to the body
+    assert np.allclose(centre[:2], POST_EYE[:2]) and np.allclose(half[:2], 0.06)  # the default 0.12 x 0.12 m
+    assert bottom == pytest.approx(0.0) and POST_EYE[2] - 0.11 < top < POST_EYE[2] - CAMERA_BODY_M / 2  # up to the body
     wide = CollisionModel.from_config(config_with(tmp_path, post_size_m=[0.3, 0.2]))
     assert np.allclose(_box(wide, "fixed_post")[1][:2], [0.15, 0.1])
     hung = CollisionModel.from_config(config_with(tmp_path, post_size_m=None))

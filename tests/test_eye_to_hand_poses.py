@@ -5,31 +5,13 @@ keep the spray clearance from the cell (the camera's post included); bad input i
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
-import yaml
+from eye_to_hand_helpers import fixed_camera_config
 
 from cellctl.cli import main
-from cellctl.config import DEFAULT_CONFIG, load_config
+from cellctl.config import load_config
 from cellctl.formats import TargetSpec, read_pose_set
-from cellctl.geometry import apply_transform, invert_transform, look_at, matrix_to_quat
-
-EYE = np.array([0.47, -0.4, 1.4])  # a post beside the robot, 1.1 m from the work area's centre
-WORK_AREA = np.array([1.47, 0.0, 1.1])
-
-
-def fixed_camera_config(tmp_path: Path) -> Path:
-    raw = yaml.safe_load(DEFAULT_CONFIG.read_text())
-    camera_in_base = look_at(EYE, WORK_AREA, up=(0.0, 0.0, 1.0))
-    quat = [float(q) for q in matrix_to_quat(camera_in_base[:3, :3])]
-    raw["cameras"] = [
-        {"name": "post", "mount": "eye_to_hand", "nominal_camera_in_base": {"pos_m": EYE.tolist(), "quat_wxyz": quat}}
-    ]
-    raw["scan"]["coarse_poses"] = str(DEFAULT_CONFIG.parent / "poses" / "coarse.yaml")
-    path = tmp_path / "cell.yaml"
-    path.write_text(yaml.safe_dump(raw))
-    return path
+from cellctl.geometry import apply_transform, invert_transform
 
 
 def test_the_poses_show_the_flange_board_to_the_fixed_camera_clear_of_the_cell(tmp_path):

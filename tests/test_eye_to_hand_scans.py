@@ -23,36 +23,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-import yaml
+from eye_to_hand_helpers import fixed_camera_config
 
 REPO = Path(__file__).resolve().parents[1]
 ADDRESS = "127.0.0.2"  # the twin, in the test's own network namespace
-FIXED_EYE = np.array([0.47, -0.4, 1.4])  # on a post beside the robot, 1.1 m from the work area's centre
-WORK_AREA = np.array([1.47, 0.0, 1.1])
 
 pytestmark = pytest.mark.slow
-
-
-def fixed_camera_config(tmp_path: Path) -> Path:
-    from cellctl.config import DEFAULT_CONFIG, load_config
-    from cellctl.formats import PoseSet, write_pose_set
-    from cellctl.geometry import look_at, matrix_to_quat
-    from cellctl.planning.views import make_coarse_pose_set
-
-    raw = yaml.safe_load(DEFAULT_CONFIG.read_text())
-    rotation = look_at(FIXED_EYE, WORK_AREA, up=(0.0, 0.0, 1.0))[:3, :3]
-    nominal = {"pos_m": FIXED_EYE.tolist(), "quat_wxyz": [float(q) for q in matrix_to_quat(rotation)]}
-    raw["cameras"] = [{"name": "post", "mount": "eye_to_hand", "nominal_camera_in_base": nominal, "frames_averaged": 1}]
-    raw["sessions"] = {"dir": str(tmp_path / "sessions")}
-    poses = make_coarse_pose_set(
-        np.asarray(load_config().cameras[0].nominal_camera_in_tcp.matrix), tuple(WORK_AREA), distance_m=1.1
-    )
-    write_pose_set(tmp_path / "coarse.yaml", PoseSet(poses.names[5:6], poses.tcp_in_base[5:6], "tool0"))
-    raw["scan"]["coarse_poses"] = str(tmp_path / "coarse.yaml")
-    raw["rerun"] = {"serve": False}
-    path = tmp_path / "cell.yaml"
-    path.write_text(yaml.safe_dump(raw))
-    return path
 
 
 def scenario(tmp_path: Path) -> dict[str, Any]:
@@ -76,7 +52,7 @@ def scenario(tmp_path: Path) -> dict[str, Any]:
     handler = logging.Handler()
     handler.emit = lambda record: messages.append(record.getMessage())  # type: ignore[method-assign]
     logging.getLogger("cellctl").addHandler(handler)
-    config_path = fixed_camera_config(tmp_path)
+    config_path = fixed_camera_config(tmp_path, coarse_picks=(5,))  # one coarse pose
     config = load_config(config_path)
     camera = config.camera("post")
     nominal = camera.nominal_camera_in_base.matrix

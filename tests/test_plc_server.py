@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from harness import wait_until
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.exceptions import ModbusException, ModbusIOException
 
@@ -210,7 +211,7 @@ def test_plc_twin_drives_the_server_like_a_plc(server):
 
     with PlcTwin("127.0.0.1", server.address[1], heartbeat_period_s=0.05) as plc:
         first = server.plc_heartbeat()
-        wait_for(lambda: server.plc_heartbeat() != first)  # it beats
+        wait_until(lambda: server.plc_heartbeat() != first, what="a heartbeat")  # it beats
         assert plc.command("start", recipe=3) == 2
         assert server.recipe() == 3  # the recipe is in place before the command
         assert plc.pending_command() == 2
@@ -243,13 +244,6 @@ def test_cellctl_sim_plc_sends_a_command_and_prints_the_state(server, capsys):
     assert "command Reset taken" in out.err
     assert "state Idle step 0 progress 0% alarm 0 heartbeat 0 last_command 1" in out.out
     assert main(["sim", "plc", "--port", str(server.address[1]), "--command", "Fly"]) == 2  # one clear line
-
-
-def wait_for(condition, timeout_s: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, "condition not reached"
-        time.sleep(0.01)
 
 
 def test_wait_command_wakes_when_the_plc_writes_and_times_out_otherwise(server, client):

@@ -6,6 +6,7 @@ import subprocess
 from collections import defaultdict
 
 import numpy as np
+from harness import free_port
 
 from cellctl.cell.rerun_log import Recorder
 from cellctl.config import PROJECT_DIR
@@ -93,9 +94,7 @@ def test_serve_hosts_the_recording_live_and_still_writes_the_file(tmp_path):
 
     import rerun as rr
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     recorder = Recorder(tmp_path, "0002-live", ["cam0"], serve=True, bind="127.0.0.1", grpc_port=port)
     assert recorder.uri is not None and str(port) in recorder.uri
     with socket.create_connection(("127.0.0.1", port), timeout=5):

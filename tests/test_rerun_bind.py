@@ -6,16 +6,11 @@ import socket
 import urllib.request
 
 import pytest
+from harness import free_port
 
 from cellctl.cell import rerun_log
 from cellctl.cell.rerun_log import Recorder
 from cellctl.version import build_info
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def accepts(host: str, port: int) -> bool:

@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 import pytest
+from harness import free_port, wait_until
 
 from cellctl import kinematics
 from cellctl.errors import RobotError
@@ -54,13 +55,6 @@ def offset(pose: np.ndarray, dx_m: float = 0.0, dy_m: float = 0.0, dz_m: float =
     moved = pose.copy()
     moved[:3, 3] += [dx_m, dy_m, dz_m]
     return moved
-
-
-def wait_until(condition, timeout_s: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, "condition not reached"
-        time.sleep(0.01)
 
 
 def progress_along(start: np.ndarray, target: np.ndarray, now: np.ndarray) -> float:
@@ -363,9 +357,7 @@ def test_motion_requests_while_a_fine_move_executes_are_busy(make_twin):
 
 
 def test_no_controller_is_a_clear_error():
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     with pytest.raises(RobotError, match=rf"cannot connect to robot controller 127.0.0.1:{port} within 0.3 s"):
         AbbRobot("127.0.0.1", port, connect_timeout_s=0.3)
 

@@ -7,6 +7,7 @@ import ipaddress
 import re
 
 import pytest
+from harness import free_port
 
 from cellctl.config import DEFAULT_CONFIG, PROJECT_DIR, load_config
 
@@ -101,11 +102,3 @@ def test_the_examples_allow_list_holds_on_the_wire():
                         client.read_input_registers(registers.STATE, count=1, device_id=1)
             finally:
                 client.close()
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
