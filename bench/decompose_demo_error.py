@@ -5,19 +5,23 @@ step is extracted once (cached), then georeferenced and fused (the session's own
 cellctl reconstruct does) with each camera pose a combination of
 
 - the flange: as the controller reported it (pose.json, what the method has), or where the arm twin
-  physically put it (the twin's KinematicError of the session's sim.seed at the joints the reported
-  pose's inverse kinematics gives; the twin's 0.03 mm per-stop noise is not known here and stays in);
-- the mount: the session's hand-eye calibration, or the camera twin's true mount;
+  physically put it (the twin's KinematicError of the session's sim.seed at the capture's joints:
+  pose.json's joints_deg where the session recorded them, else the inverse-kinematics branch that
+  fits the truth best; the twin's 0.03 mm per-stop noise is not known here and stays in);
+- the mount: the session's hand-eye calibration (or --calibration's), or the camera twin's true mount;
 - the points: as extracted, or the true crossings seen from the true camera pose (a perfect
   extractor that finds what the extractor found),
 
 and scored as the demo scores (cellctl.cell.demo.compare_with_truth), split along the mesh's normal
-(+ towards the cameras) and across it, with the fused error's mean in the base frame. The per-view
+(+ towards the cameras) and across it, with the fused error's mean in the base frame; in the world
+frame (the twin's) and in the controller's (the world less the arm's base-frame part, the true mount
+with its flange-frame part: KinematicError.frame_parts, what no data of the cell can see). The per-view
 tables give each view's extraction error in its camera frame (against the truth seen from the true
 pose) and its pose error at the mesh (the method's pose against the true one, at the view's points).
 Truth only scores here: nothing of it goes back into the cell.
 
     .venv/bin/python -m bench.decompose_demo_error DEMO_OUT [--step refined] [--cache FILE] [--views]
+        [--calibration CAM.json] [--json OUT]
 """
 
 from __future__ import annotations
@@ -71,14 +75,47 @@ def reported_flanges(session: Path, step: str) -> dict[str, Array]:
     return {p.name: read_capture_pose(p / "pose.json").tcp_in_base for p in capture_folders(session, step)}
 
 
-def arm_joints(flange: Array, near: Array) -> Array:
-    """The joints at which the controller's model gives this flange: the solution nearest `near`."""
-    from cellctl import kinematics
+def recorded_joints(session: Path, step: str) -> dict[str, Array] | None:
+    """The joints the controller reported at each capture (pose.json joints_deg), if every capture has them."""
+    from cellctl.formats import read_capture_pose
 
-    joints = kinematics.ik_nearest(flange, near)
-    if joints is None:
-        raise SystemExit("a reported flange pose has no inverse kinematics")
-    return np.asarray(joints, float)
+    poses = {p.name: read_capture_pose(p / "pose.json").joints_rad for p in capture_folders(session, step)}
+    if any(q is None for q in poses.values()):
+        return None
+    return {name: np.asarray(q, float) for name, q in poses.items() if q is not None}
+
+
+def robot_joints(
+    reported: dict[str, Array],
+    found: dict[str, tuple[Array, Array | None]],
+    error: Any,
+    true_mount: Array,
+    crossings: Array,
+    pitch_m: float,
+) -> dict[str, Array]:
+    """The joints the robot had at each capture. The controller's pose does not say which inverse
+    kinematics branch it was in (the scan moves to planned joints, the calibrate step by
+    ik_nearest from where the robot stood), and the arm's error differs between branches (a wrist
+    flip moves the camera 0.3-0.7 mm): among the branches, the one whose true camera pose puts the
+    extracted points nearest the true crossings (a diagnosis: truth picks, it never feeds the cell)."""
+    from cellctl import kinematics
+    from cellctl.geometry import apply_transform
+
+    joints = {}
+    for name, pose in reported.items():
+        points = found[name][0]
+        best: tuple[float, Array] | None = None
+        for q in kinematics.ik(pose):
+            placed = apply_transform(error.true_flange(q) @ true_mount, points)
+            distance = cKDTree(crossings).query(placed)[0]
+            near = distance[distance < pitch_m / 4]
+            cost = float(np.mean(near**2)) if len(near) else np.inf
+            if best is None or cost < best[0]:
+                best = (cost, np.asarray(q, float))
+        if best is None:
+            raise SystemExit(f"capture {name}: its reported flange pose has no inverse kinematics")
+        joints[name] = best[1]
+    return joints
 
 
 def twin_arm_error(seed: int) -> Any:
@@ -89,12 +126,9 @@ def twin_arm_error(seed: int) -> Any:
     return kinematics.KinematicError.draw(np.random.default_rng([seed, 4600]), *KINEMATIC_SIGMA)
 
 
-def true_flanges(reported: dict[str, Array], error: Any) -> dict[str, Array]:
-    """Where the arm's flange physically was (error.true_flange at the reported pose's joints)."""
-    from drivers.robot.sim_controller import HOME_JOINTS_RAD
-
-    home = np.asarray(HOME_JOINTS_RAD, float)
-    return {name: np.asarray(error.true_flange(arm_joints(pose, home)), float) for name, pose in reported.items()}
+def true_flanges(joints: dict[str, Array], error: Any) -> dict[str, Array]:
+    """Where the arm's flange physically was: error.true_flange at each capture's joints."""
+    return {name: np.asarray(error.true_flange(q), float) for name, q in joints.items()}
 
 
 def matched(points: Array, crossings: Array, pitch_m: float) -> tuple[NDArray[np.bool_], NDArray[np.intp]]:
@@ -235,6 +269,7 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, help="an .npz for the extracted points (made if missing)")
     parser.add_argument("--views", action="store_true", help="print the per-view table")
     parser.add_argument("--json", type=Path, help="write the figures here")
+    parser.add_argument("--calibration", type=Path, help="another CAM.json (camera_in_tcp) in place of the session's")
     args = parser.parse_args()
     from cellctl.cell.replay import session_config
     from cellctl.cell.simcell import SimScene, true_camera_in_tcp
@@ -248,25 +283,29 @@ def main() -> None:
     config = session_config(session)
     crossings = np.asarray(SimScene(str(args.demo_out / "scene.yaml")).truth()["grid_points_m"], float)
     camera = config.cameras[0]
-    calibrated = np.asarray(read_camera_mount(session / "calibration" / f"{camera.name}.json").matrix, float)
+    calibration = args.calibration or session / "calibration" / f"{camera.name}.json"
+    calibrated = np.asarray(read_camera_mount(calibration).matrix, float)
     true_mount = np.asarray(true_camera_in_tcp(camera), float)
     found = extracted(session, args.step, config, args.cache)
     reported = reported_flanges(session, args.step)
     error = twin_arm_error(config.sim.seed)
     base, flange, rest = error.frame_parts()
+    recorded = recorded_joints(session, args.step)
+    joints = recorded or robot_joints(reported, found, error, true_mount, crossings, config.mesh.pitch_m)
     print(
         f"{session.name}, step {args.step}: {len(found)} views; sim.seed {config.sim.seed}: the arm twin's lengths "
         f"a1 a2 c1 c2 c3 c4 {' '.join(f'{v * 1000:+.3f}' for v in error.lengths_m)} mm, joint offsets "
-        f"{' '.join(f'{v * 1000:+.3f}' for v in error.offsets_rad)} mrad",
+        f"{' '.join(f'{v * 1000:+.3f}' for v in error.offsets_rad)} mrad; the joints "
+        + ("recorded in pose.json" if recorded else "of the branch that fits the truth best (pose.json has none)"),
         flush=True,
     )
     results: dict[str, Any] = {}
     for frame, mounts, physical, truth in (
-        ("world", {"calibrated": calibrated, "true": true_mount}, true_flanges(reported, error), crossings),
+        ("world", {"calibrated": calibrated, "true": true_mount}, true_flanges(joints, error), crossings),
         (
             "controller",
             {"calibrated": calibrated, "true": flange @ true_mount},
-            true_flanges(reported, rest),
+            true_flanges(joints, rest),
             apply_transform(invert_transform(base), crossings),
         ),
     ):

@@ -445,12 +445,27 @@ def tcp_to_dict(tcp_in_base: NDArray[Any]) -> dict[str, list[float]]:
     return {"pos_mm": pos_mm, "quat_wxyz": quat}
 
 
+def read_joints(data: Any, source: Path, where: str = "") -> NDArray[np.float64] | None:
+    """The optional "joints_deg" of a pose.json or a poses.json entry (the controller's joints at the
+    capture, degrees) in radians; None when the file does not give them."""
+    if not isinstance(data, dict) or "joints_deg" not in data:
+        return None
+    return np.radians(_vector(data, "joints_deg", source, 6, where))
+
+
+def joints_to_list(joints_rad: NDArray[Any]) -> list[float]:
+    return [round(float(v), 6) for v in np.degrees(np.asarray(joints_rad, float).reshape(6))]
+
+
 @dataclass(frozen=True)
 class CapturePose:
-    """Which camera took a capture and where the robot's TCP was (tcp_in_base, SI)."""
+    """Which camera took a capture, where the robot's TCP was (tcp_in_base, SI) and, when the cell
+    recorded them, the joints the controller reported there (radians): the pose alone does not say
+    which inverse-kinematics branch the arm was in, and a real arm's error differs between them."""
 
     camera: str
     tcp_in_base: NDArray[np.float64]
+    joints_rad: NDArray[np.float64] | None = None
 
 
 # ---------------------------------------------------------------- capture folder
@@ -503,7 +518,7 @@ def read_capture(folder: str | Path) -> Capture:
 def read_capture_pose(path: Path) -> CapturePose:
     data = read_json(path, "pose.json")
     camera = _field(data, "camera", path, str)
-    return CapturePose(camera, read_tcp(_field(data, "tcp", path, dict), path))
+    return CapturePose(camera, read_tcp(_field(data, "tcp", path, dict), path), read_joints(data, path))
 
 
 def encode_depth(depth_m: NDArray[Any], depth_scale: float) -> NDArray[np.uint16]:
@@ -525,9 +540,10 @@ def write_capture(folder: str | Path, capture: Capture) -> Path:
             write_png(staging / "intensity.png", capture.intensity)
         write_json(staging / "camera.json", capture.camera.to_dict())
         if capture.pose is not None:
-            write_json(
-                staging / "pose.json", {"camera": capture.pose.camera, "tcp": tcp_to_dict(capture.pose.tcp_in_base)}
-            )
+            pose: dict[str, Any] = {"camera": capture.pose.camera, "tcp": tcp_to_dict(capture.pose.tcp_in_base)}
+            if capture.pose.joints_rad is not None:
+                pose["joints_deg"] = joints_to_list(capture.pose.joints_rad)
+            write_json(staging / "pose.json", pose)
         return replace_folder(staging, final, CAPTURE_FILES, CAPTURE_REQUIRED)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
@@ -647,10 +663,12 @@ def _grid_size(data: Any, key: str, source: Path, minimum: int) -> tuple[int, in
 
 @dataclass(frozen=True)
 class CalibrationView:
-    """One robot pose of a calibration dataset and the image taken there."""
+    """One robot pose of a calibration dataset and the image taken there (joints_rad: the controller's
+    joints there, radians, when the dataset gives them)."""
 
     image: str
     tcp_in_base: NDArray[np.float64]
+    joints_rad: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -685,7 +703,7 @@ def read_calibration_dataset(folder: str | Path) -> CalibrationDataset:
         tcp = read_tcp(_field(entry, "tcp", poses_path, dict, where), poses_path, f"{where}.tcp")
         if not (folder / image).is_file():
             raise FormatError(f"{poses_path}: field '{where}.image' names {image}, which is not in {folder}")
-        views.append(CalibrationView(image, tcp))
+        views.append(CalibrationView(image, tcp, read_joints(entry, poses_path, where)))
     camera = read_camera(folder / "camera.json", need_depth=False)
     target_path = folder / "target.json"
     target = TargetSpec.from_dict(read_json(target_path, "target.json"), target_path)
@@ -698,17 +716,23 @@ def write_calibration_dataset(
     camera: CameraModel,
     target: TargetSpec,
     images: list[tuple[str, NDArray[Any], NDArray[Any]]],
+    joints_rad: list[NDArray[Any] | None] | None = None,
 ) -> Path:
-    """Write a dataset atomically from (image name, image, tcp_in_base) triples."""
+    """Write a dataset atomically from (image name, image, tcp_in_base) triples; joints_rad: the
+    controller's joints at each (poses.json "joints_deg"), where known."""
     if mount not in MOUNTS:
         raise ValueError(f"mount must be one of {MOUNTS}, got {mount!r}")
     final = Path(folder)
     staging = staging_folder(final)
     try:
         poses = []
-        for name, image, tcp_in_base in images:
+        for index, (name, image, tcp_in_base) in enumerate(images):
             write_png(staging / name, image)
-            poses.append({"image": name, "tcp": tcp_to_dict(tcp_in_base)})
+            entry: dict[str, Any] = {"image": name, "tcp": tcp_to_dict(tcp_in_base)}
+            joints = joints_rad[index] if joints_rad is not None else None
+            if joints is not None:
+                entry["joints_deg"] = joints_to_list(joints)
+            poses.append(entry)
         write_json(staging / "poses.json", {"mount": mount, "poses": poses})
         write_json(staging / "camera.json", camera.to_dict())
         write_json(staging / "target.json", target.to_dict())

@@ -119,6 +119,7 @@ def _capture_at(
     from cellctl.formats import Capture, CapturePose, write_capture
 
     tcp_in_base = ctx.robot.tcp_pose()  # CRobT, as the controller reports it
+    joints = ctx.robot.joints()  # CJointT: the pose does not say which inverse-kinematics branch the arm is in
     started = time.perf_counter()
     frame = ctx.capture(camera_name, frames)
     ctx.add_timing("acquire.wall_s", time.perf_counter() - started)
@@ -142,7 +143,8 @@ def _capture_at(
         halo_sigma_px=optics.get("halo_sigma_px"),
         distance_error=measured_distance_error(measured, f"optics of {camera_name}"),
     )
-    capture = Capture(f"{index:03d}", frame.depth_m, camera, frame.intensity, CapturePose(camera_name, tcp_in_base))
+    pose = CapturePose(camera_name, tcp_in_base, np.asarray(joints, float))
+    capture = Capture(f"{index:03d}", frame.depth_m, camera, frame.intensity, pose)
     write_capture(ctx.session.capture_folder(step, index), capture)
     if ctx.recorder is not None:
         camera_in_base = _camera_in_base(ctx, camera_name, tcp_in_base)
@@ -582,6 +584,7 @@ def calibrate(ctx: StepContext, params: CalibrateParams) -> None:
         total = len(pose_set) + len(optics_poses)
         ctx.robot.set_tool(np.eye(4))
         images: list[tuple[str, NDArray[Any], NDArray[Any]]] = []
+        joints: list[NDArray[Any] | None] = []  # the controller's joints at each (poses.json joints_deg)
         camera_model: CameraModel | None = None
         board_captures: list[Capture] = []
         for index, tcp in enumerate(pose_set.tcp_in_base):
@@ -592,6 +595,7 @@ def calibrate(ctx: StepContext, params: CalibrateParams) -> None:
             board_captures.append(capture)
             assert capture.intensity is not None  # a Frame always carries its intensity image
             images.append((f"pose_{index:02d}.png", capture.intensity, tcp_in_base))
+            joints.append(capture.pose.joints_rad if capture.pose is not None else None)
         for index, tcp in enumerate(optics_poses):  # the distance error's views, not the solve's
             ctx.checkpoint((len(pose_set) + index) / total)
             move_to_tcp(ctx, tcp)
@@ -599,7 +603,7 @@ def calibrate(ctx: StepContext, params: CalibrateParams) -> None:
         optics = _measure_optics(ctx, name, board_captures, target)
         assert camera_model is not None  # a pose set is never empty (read_pose_set, generate_calibration_poses)
         dataset_dir = ctx.session.path("calibration_datasets", name)
-        write_calibration_dataset(dataset_dir, mount, camera_model, target, images)
+        write_calibration_dataset(dataset_dir, mount, camera_model, target, images, joints)
         with ctx.timed("compute.calibrate"):
             # the cell's robot is an IRB 4600: its kinematic errors are estimated with the mount
             result = solve_calibration(read_calibration_dataset(dataset_dir), params.method, robot_model=True)
