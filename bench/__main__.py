@@ -1,6 +1,8 @@
 """Run every benchmark module (bench/bench_*.py) in turn, or the ones named on the command line.
 
-A benchmark that fails is reported and the others still run; the exit code says whether all ran.
+A name runs the module of that name (`render`: bench_render), or else every module whose name holds it
+(`calibrate_`: the bench_calibrate_* ones). A benchmark that fails is reported and the others still
+run; the exit code says whether all ran.
 """
 
 from __future__ import annotations
@@ -14,10 +16,22 @@ import traceback
 import bench
 
 
+def select(modules: list[str], names: list[str]) -> list[str]:
+    """The modules the names ask for, in the modules' order: all when no name is given."""
+    if not names:
+        return modules
+    chosen: set[str] = set()
+    for name in names:
+        exact = {name, f"bench_{name}"} & set(modules)
+        chosen |= exact or {m for m in modules if name in m}
+    return [m for m in modules if m in chosen]
+
+
 def main(names: list[str]) -> int:
-    modules = sorted(m.name for m in pkgutil.iter_modules(bench.__path__) if m.name.startswith("bench_"))
-    if names:
-        modules = [m for m in modules if any(n in m for n in names)]
+    modules = select(sorted(m.name for m in pkgutil.iter_modules(bench.__path__) if m.name.startswith("bench_")), names)
+    if not modules:
+        print(f"no benchmark module matches {' '.join(names)}", file=sys.stderr)
+        return 2
     failed = []
     for name in modules:
         print(f"== {name}", flush=True)
