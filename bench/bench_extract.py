@@ -36,7 +36,7 @@ STAGES = (
     ("crossings", "refine_crossings", 1),
     ("robust", "seen_crossings", 0),
     ("robust", "local_background", 1),
-    ("robust", "frame_phasors", 1),
+    ("robust", "frame_phasor_parts", 1),
     ("robust", "halo_reduced", 1),
     ("robust", "front_depth", 1),
     ("depth", "bar_line_depth", 2),

@@ -170,7 +170,8 @@ def test_the_reduced_halo_read_at_pixels_is_the_enlarged_one() -> None:
         image = (rng.random(shape) * np.exp(2j * np.pi * rng.random(shape))).astype(np.complex64)
         full = halo(image, sigma)
         rows, cols = np.divmod(np.arange(image.size), shape[1])
-        read = halo_reduced(image, sigma).at(cols, rows).reshape(shape)
+        planes = (np.ascontiguousarray(image.real), np.ascontiguousarray(image.imag))
+        read = halo_reduced(planes, sigma).at(cols, rows).reshape(shape)
         assert np.abs(read - full).max() <= 2e-6 * np.abs(full).max(), (shape, sigma)
         assert np.abs(read - full).max() > 0 or sigma < 8  # not the same code: float64 against float32
 

@@ -274,12 +274,21 @@ def frame_phasors(depth_m: NDArray[Any], amplitude: NDArray[Any], camera: Camera
     single precision (cv2.polarToCart: a fifth of numpy's time; the halo it feeds is smooth), C-contiguous."""
     import cv2
 
+    # (real, imag) pairs of float32 are a complex64 image: cv2.merge interleaves them at once
+    return cv2.merge(list(frame_phasor_parts(depth_m, amplitude, camera))).view(np.complex64)[..., 0]
+
+
+def frame_phasor_parts(
+    depth_m: NDArray[Any], amplitude: NDArray[Any], camera: CameraModel
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """frame_phasors' real and imaginary parts, two float32 planes (what lens.halo_reduced reduces)."""
+    import cv2
+
     depth = cv2.patchNaNs(np.array(depth_m, np.float32, copy=True), 0.0)
     phase = cv2.multiply(depth, _phase_per_depth(camera))
     magnitude = np.asarray(amplitude, np.float32) * (depth > 0)  # no light where no measurement
     real, imag = cv2.polarToCart(magnitude, cv2.max(phase, 0.0))
-    # (real, imag) pairs of float32 are a complex64 image: cv2.merge interleaves them at once
-    return cv2.merge([real, imag]).view(np.complex64)[..., 0]
+    return cast("NDArray[np.float32]", real), cast("NDArray[np.float32]", imag)
 
 
 @lru_cache(maxsize=8)

@@ -158,7 +158,7 @@ def halo(image: NDArray[np.complexfloating[Any, Any]], sigma_px: float) -> NDArr
     Computed on an image reduced by an integer factor f ~ sigma / 4 (block means over the image
     padded with zeros to a multiple of f, a Gaussian whose variance less the blocks' f^2 / 12 is
     sigma^2, enlarged back with pixel centres aligned): within 0.5 % of the full-resolution blur and
-    a fraction of its cost. (halo_reduced: the same up to float32 rounding, not enlarged.)"""
+    a fraction of its cost. (halo_reduced: the same before the enlargement.)"""
     height, width = image.shape
     factor, rows, cols, sigma_small = _reduction(height, width, sigma_px)
     if image.dtype == np.complex64 and image.flags.c_contiguous:  # interleaved pairs: split at once
@@ -234,24 +234,23 @@ def _linear_source(index: NDArray[Any], factor: int, size: int) -> tuple[NDArray
     return np.clip(low, 0, size - 1).astype(np.int64), share
 
 
-def halo_reduced(image: NDArray[np.complexfloating[Any, Any]], sigma_px: float) -> HaloImage:
-    """halo()'s H * image at its reduced resolution (HaloImage), the real and imaginary parts reduced
-    and blurred as one two-channel image: a fifth of the time of two planes split apart, the same up to
-    float32 rounding (halo() keeps the planes apart: the optics measurement's figures to the bit)."""
-    height, width = image.shape
+def halo_reduced(planes: tuple[NDArray[np.float32], NDArray[np.float32]], sigma_px: float) -> HaloImage:
+    """halo()'s H * image at its reduced resolution (HaloImage), to the bit, of a complex image given
+    as its real and imaginary parts, two float32 planes (depth.frame_phasor_parts: no interleaved
+    complex image to make and split again)."""
+    height, width = planes[0].shape
     factor, rows, cols, sigma_small = _reduction(height, width, sigma_px)
-    if image.dtype == np.complex64 and image.flags.c_contiguous:  # interleaved (real, imag) pairs already
-        pairs = image.view(np.float32).reshape(height, width, 2)
-    else:
-        pairs = np.stack([image.real, image.imag], axis=-1).astype(np.float32)
-    if (rows, cols) != (height, width):
-        padded = np.zeros((rows, cols, 2), np.float32)
-        padded[:height, :width] = pairs
-        pairs = padded
-    small = cv2.resize(pairs, (cols // factor, rows // factor), interpolation=cv2.INTER_AREA)  # block means
-    small = cv2.GaussianBlur(small, (0, 0), sigma_small, borderType=cv2.BORDER_CONSTANT)
-    real, imag = cv2.split(small)
-    return HaloImage.of((cast("NDArray[np.float32]", real), cast("NDArray[np.float32]", imag)), factor, (height, width))
+    parts = []
+    for part in planes:
+        if (rows, cols) != (height, width):
+            padded = np.zeros((rows, cols), np.float32)
+            padded[:height, :width] = part
+            part = padded
+        small = cv2.resize(part, (cols // factor, rows // factor), interpolation=cv2.INTER_AREA)  # block means
+        parts.append(
+            cast("NDArray[np.float32]", cv2.GaussianBlur(small, (0, 0), sigma_small, borderType=cv2.BORDER_CONSTANT))
+        )
+    return HaloImage.of((parts[0], parts[1]), factor, (height, width))
 
 
 @dataclass(frozen=True)

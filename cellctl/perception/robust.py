@@ -54,7 +54,7 @@ from cellctl.perception.common import (
     pitch_plausible,
 )
 from cellctl.perception.crossings import TURNS_DEG, Crossings, fit_crossings
-from cellctl.perception.depth import Surroundings, frame_phasors, front_depth, local_background
+from cellctl.perception.depth import Surroundings, frame_phasor_parts, front_depth, local_background
 from cellctl.perception.lens import HaloImage, Lens, halo_reduced
 
 FAR_M = 100.0  # depth given to pixels without a measurement: nothing is behind them
@@ -640,7 +640,7 @@ def seen_crossings(
     halo_image: HaloImage | None = None
     if amplitude is not None and lens.stray_share > 0:
         # kept reduced: the depth estimate reads it at a few thousand pixels (HaloImage.at)
-        halo_image = halo_reduced(frame_phasors(depth_m, amplitude, camera), lens.halo_sigma_px)
+        halo_image = halo_reduced(frame_phasor_parts(depth_m, amplitude, camera), lens.halo_sigma_px)
     around = Surroundings(camera, background_m, background, lens, halo_image, bar_m, bar_diameter_m is not None)
     z_m, front, sigma_z = front_depth(depth_m, centres, local_dirs, pitch_px, bar_px, amplitude, focal, around)
     measured = np.isfinite(z_m)
