@@ -191,10 +191,10 @@ class HaloImage:
     """halo()'s H * image before its enlargement to full size: the blurred block means (planes: real and
     imaginary, float32, factor times smaller than the padded image) and the full image's shape. at()
     gives the full image's values at some pixels, enlarged as cv2.INTER_LINEAR enlarges (pixel centres
-    aligned, edges clamped; in double precision, so within float32 rounding of halo()'s): a frame's
-    depth estimate reads a few thousand of its 300 000 pixels. (wide: the planes enlarged along the
-    rows only, complex, (reduced rows, full width); rows: each full row's source row and share of the
-    next, as _linear_source gives them.)"""
+    aligned, edges clamped; along the columns in double precision, so within float32 rounding of
+    halo()'s): a frame's depth estimate reads a few thousand of its 300 000 pixels. (wide: the planes
+    enlarged along the rows only, complex, (reduced rows, padded width); rows: each full row's source
+    row and share of the next, as _linear_source gives them.)"""
 
     planes: tuple[NDArray[np.float32], NDArray[np.float32]]
     factor: int
@@ -208,13 +208,13 @@ class HaloImage:
     ) -> HaloImage:
         """The reduced planes with their enlargement along the rows done (a few per cent of the whole)."""
         small_rows, small_cols = planes[0].shape
-        x0, fx = _linear_source(np.arange(shape[1]), factor, small_cols)
-        x1 = np.minimum(x0 + 1, small_cols - 1)
-        small = planes[0].astype(np.float64) + 1j * planes[1].astype(np.float64)
-        wide = small[:, x0] * (1.0 - fx) + small[:, x1] * fx
-        return cls(
-            planes, factor, shape, np.ascontiguousarray(wide), _linear_source(np.arange(shape[0]), factor, small_rows)
+        # along the rows cv2.INTER_LINEAR itself (an unchanged height: its rows as they are), in float32
+        real, imag = (
+            cv2.resize(part, (small_cols * factor, small_rows), interpolation=cv2.INTER_LINEAR) for part in planes
         )
+        wide = np.empty(real.shape, np.complex128)
+        wide.real, wide.imag = real, imag
+        return cls(planes, factor, shape, wide, _linear_source(np.arange(shape[0]), factor, small_rows))
 
     def at(self, cols: NDArray[Any], rows: NDArray[Any]) -> NDArray[np.complex128]:
         """The halo at integer pixels (cols, rows) of the full image (any shape, inside the image)."""
