@@ -49,6 +49,19 @@ class QueueFull(RobotError):
     """The controller's move queue has no free slot (ERR FULL): nothing was queued; try again later."""
 
 
+def _linear_fields(
+    tcp_in_base: ArrayLike, speed: Callable[[float], str], speed_mm_s: float, zone: str, what: str
+) -> tuple[list[str], str]:
+    """A linear move's fields (pose, speed by `speed`, zone) and its target as "[x, y, z] mm"; bad
+    values are RobotError "what: ..."."""
+    try:
+        fields = [*protocol.pose_fields(tcp_in_base, 5), speed(speed_mm_s), protocol.zone_field(zone)]
+    except (ProtocolError, ValueError) as error:
+        raise RobotError(f"{what}: {error}") from None
+    x, y, z = (float(v) for v in fields[:3])
+    return fields, f"[{x:.1f}, {y:.1f}, {z:.1f}] mm"
+
+
 class Motion:
     """A move sent to the controller; ``wait`` returns once it is in position (or queued, for a zone)."""
 
@@ -187,16 +200,8 @@ class AbbRobot:
 
     def start_linear(self, tcp_in_base: ArrayLike, speed_mm_s: float, zone: str = "fine") -> Motion:
         """Send a linear move of the active TCP and return at once; ``Motion.wait`` blocks until done."""
-        try:
-            fields = [
-                *protocol.pose_fields(tcp_in_base, 5),
-                protocol.speed_field(speed_mm_s),
-                protocol.zone_field(zone),
-            ]
-        except (ProtocolError, ValueError) as error:
-            raise RobotError(f"move_linear: {error}") from None
-        x, y, z = (float(v) for v in fields[:3])
-        return self._start_motion("ML", fields, f"ML to [{x:.1f}, {y:.1f}, {z:.1f}] mm")
+        fields, where = _linear_fields(tcp_in_base, protocol.speed_field, speed_mm_s, zone, "move_linear")
+        return self._start_motion("ML", fields, f"ML to {where}")
 
     def start_joint(self, joints_rad: ArrayLike, speed_mm_s: float, zone: str = "fine") -> Motion:
         try:
@@ -248,16 +253,8 @@ class AbbRobot:
     def queue_linear(self, tcp_in_base: ArrayLike, speed_mm_s: float, zone: str, stops_seen: int) -> int:
         """Queue a blended MoveL (MQ); returns its number once queued. Waits (polling) while the
         controller's queue is full. stops_seen: ``stops`` when the caller began; MotionStopped if a stop came since."""
-        try:
-            fields = [
-                *protocol.pose_fields(tcp_in_base, 5),
-                protocol.queued_speed_field(speed_mm_s),
-                protocol.zone_field(zone),
-            ]
-        except (ProtocolError, ValueError) as error:
-            raise RobotError(f"queue_linear: {error}") from None
-        x, y, z = (float(v) for v in fields[:3])
-        reply = self._queued("MQ", fields, f"MQ to [{x:.1f}, {y:.1f}, {z:.1f}] mm", stops_seen)
+        fields, where = _linear_fields(tcp_in_base, protocol.queued_speed_field, speed_mm_s, zone, "queue_linear")
+        reply = self._queued("MQ", fields, f"MQ to {where}", stops_seen)
         return self._parsed_int(reply, 0, "MQ")
 
     def queue_nozzle(self, on: bool, stops_seen: int) -> None:
