@@ -60,3 +60,15 @@ def test_a_mode_or_filter_the_device_lacks_is_one_line_and_exit_2(tmp_path):
     assert "the device has Distance1500mm, Distance6000mm" in lines[-1] and "Traceback" not in done.stderr
     done = _capture(tmp_path / "c003", "cameras.0.flying_pixels=true")
     assert done.returncode == 2 and "has no feature Scan3dFlyingPixelsRemovalEnable" in done.stderr.splitlines()[-1]
+
+
+def test_the_default_configs_sim_camera_without_an_address_is_one_line_naming_the_twin(tmp_path, capsys):
+    from cellctl.cli import main
+
+    assert main(["capture", "--out", str(tmp_path / "c003")]) == 2  # config/cell.yaml: cam0, driver sim
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "cellctl capture: camera cam0: driver sim with no address: capture opens a Helios over GigE Vision; "
+        "start the twin (cellctl sim camera) and name it (--set cameras.0.address=127.0.0.1)"
+    ]
+    assert not (tmp_path / "c003").exists()

@@ -50,6 +50,12 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a folder")
+    if camera_config.driver == "sim" and not camera_config.address:
+        index = config.cameras.index(camera_config)
+        raise ConfigError(
+            f"camera {name}: driver sim with no address: capture opens a Helios over GigE Vision; start the twin "
+            f"(cellctl sim camera) and name it (--set cameras.{index}.address=127.0.0.1)"
+        )
     print(f"opening {camera_config.name} at {camera_config.address or '(no address)'}", file=sys.stderr)
     with camera_from_config(camera_config) as camera:
         model = camera.model
