@@ -90,14 +90,21 @@ def front_depth(
         slopes.append(np.where(enough, nanmedian_rows(pair_slopes), 0.0))
     clear = np.abs(t) > (0.5 * bar_px + 1.5)[:, None]
     brightness: list[NDArray[np.float64]] = []
+    raw_depths = depths
     if amplitude is not None and background is not None:
         # the vote on the bars' own depth, the lens's mixing undone: seen steeply the front bars (along
         # the view) are darker than the back ones and mix more, which can outweigh their 2 r lead
+        # (on LINE_CROSSINGS of the crossings at most, evenly spread: both the vote and the layers are
+        # medians over the frame)
+        some = np.unique(np.linspace(0, n - 1, min(n, LINE_CROSSINGS)).round().astype(np.int64))
         lines = [
-            bar_line_depth(depth_m, amplitude, centres, directions[:, family], t, bar_px, background)
+            bar_line_depth(
+                depth_m, amplitude, centres[some], directions[some, family], t[some], bar_px[some], background, some
+            )
             for family in range(2)
         ]
         depths = [z for z, _ in lines]
+        clear = clear[some]
         brightness = [nanmedian_rows(np.where(clear, a, np.nan)) for _, a in lines]
     median_a = nanmedian_rows(np.where(clear, depths[0], np.nan))
     median_b = nanmedian_rows(np.where(clear, depths[1], np.nan))
@@ -122,7 +129,7 @@ def front_depth(
         [(s_a * b_dir[:, 1] - s_b * a_dir[:, 1]) / safe, (a_dir[:, 0] * s_b - b_dir[:, 0] * s_a) / safe]
     )
     # no surface seen by the camera is steeper than 60 deg: z tan(60 deg) / f per pixel
-    steepest = np.nan_to_num(nanmedian_rows(np.concatenate(depths, axis=1)), nan=1.0) * 1.8 / focal_px
+    steepest = np.nan_to_num(nanmedian_rows(np.concatenate(raw_depths, axis=1)), nan=1.0) * 1.8 / focal_px
     scale = np.minimum(1.0, steepest / np.maximum(np.linalg.norm(gradient, axis=1), 1e-12))
     gradient = gradient * scale[:, None]
     front_dirs, back_dirs = directions[np.arange(n), front], directions[np.arange(n), 1 - front]
@@ -155,6 +162,7 @@ def bar_layers(gaps_m: NDArray[np.float64], ratios: NDArray[np.float64], bar_m: 
     return Layers(float(np.clip(gap, GAP_LIMITS[0] * bar_m, GAP_LIMITS[1] * bar_m)), float(np.clip(ratio, 0.2, 5.0)))
 
 
+LINE_CROSSINGS = 64  # front_depth: the bars' own depth (vote, layers) on at most this many crossings
 LINE_COVERAGE = 0.5  # bar_line_depth: samples the bar covers less than this share of are left out
 
 
@@ -166,12 +174,14 @@ def bar_line_depth(
     t: NDArray[np.float64],
     bar_px: NDArray[np.float64],
     around: Surroundings,
+    some: NDArray[np.int64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """z of one bar's own surface at samples t (N, T) px along its centre line through each crossing
     (direction (N, 2)), the lens's mixing undone as in unmixed_depth but for one bar alone: the halo
     removed, then the background's share (1 - c) of the core-blurred pixel (c: the bar's coverage,
     stripe_coverage of the pixel's offset from the line) subtracted; and the bar's brightness there
-    (the unmixed phasor's magnitude). NaN where c < LINE_COVERAGE or nothing is measured."""
+    (the unmixed phasor's magnitude). NaN where c < LINE_COVERAGE or nothing is measured. some: the
+    crossings' rows of around's (N,) arrays when centres are some of them (front_depth: LINE_CROSSINGS)."""
     camera, lens = around.camera, around.lens
     height, width = depth_m.shape
     xy = centres[:, None, :] + t[:, :, None] * direction[:, None, :]
@@ -187,6 +197,7 @@ def bar_line_depth(
         _phasors(z, np.asarray(np.take(amplitude, at), np.float64), inv_cos, mixing_range_m(camera)), cols, rows, around
     )
     background = around.phasor if around.phasor is not None else np.zeros(len(centres), np.complex128)
+    background = background if some is None else background[some]
     base = np.round(centres).astype(int)
     background = without_halo(
         background[:, None], base[:, 0:1].clip(0, width - 1), base[:, 1:2].clip(0, height - 1), around
