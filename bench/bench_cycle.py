@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -27,6 +26,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from bench.processes import free_port, proc_status
+
 if TYPE_CHECKING:
     from cellctl.formats import Capture, Surface
     from cellctl.perception.common import GridPoints
@@ -35,10 +36,7 @@ if TYPE_CHECKING:
 
 
 def _rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
+    return proc_status(pid, "VmRSS") / 1024
 
 
 def _surface(result: ReconstructionResult) -> Surface:
@@ -53,7 +51,7 @@ def _surface(result: ReconstructionResult) -> Surface:
 def method_offline(session: Path) -> dict[str, float]:
     """Each method stage on the session's captures, timed (no robot, no camera)."""
     from cellctl.cell.replay import session_config
-    from cellctl.formats import read_capture
+    from cellctl.formats import read_camera_in_tcp, read_capture
     from cellctl.perception import extract_grid_points
     from cellctl.planning.collision import CollisionModel
     from cellctl.planning.spray_path import plan_spray_path
@@ -94,9 +92,7 @@ def method_offline(session: Path) -> dict[str, float]:
         )
         timings["coarse_surface"] = time.perf_counter() - started
         model = CollisionModel.from_config(config)
-        camera_in_tcp = np.asarray(
-            __import__("json").loads((session / "calibration" / "cam0.json").read_text())["camera_in_tcp"]
-        )
+        camera_in_tcp = read_camera_in_tcp(session / "calibration" / "cam0.json")
         started = time.perf_counter()
         plan = plan_refined_views(_surface(coarse), camera_in_tcp, model=model)
         timings["refined_views"] = time.perf_counter() - started
@@ -122,9 +118,7 @@ def daemon_memory_mb() -> dict[str, float]:
     from cellctl.cell.plc_client import PlcClient
     from cellctl.errors import PlcError
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     from bench import SIM_CALIBRATION
     from cellctl.cell.demo import install_calibration
 

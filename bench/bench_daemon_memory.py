@@ -10,23 +10,17 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from bench.processes import free_port, proc_status
+
 CYCLES = 30
 WARM_UP = 5  # growth is measured from this cycle on
 EXECUTE_S = 1.0
-
-
-def _status(pid: int, key: str) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith(key + ":"):
-            return float(line.split()[1])
-    return float("nan")
 
 
 def cycles(count: int = CYCLES, execute_s: float = EXECUTE_S) -> list[tuple[float, int]]:
@@ -34,9 +28,7 @@ def cycles(count: int = CYCLES, execute_s: float = EXECUTE_S) -> list[tuple[floa
     from cellctl.cell.packml import Command, State
     from cellctl.cell.plc_client import PlcClient
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     from bench import SIM_CALIBRATION
     from cellctl.cell.demo import install_calibration
 
@@ -72,7 +64,7 @@ def cycles(count: int = CYCLES, execute_s: float = EXECUTE_S) -> list[tuple[floa
                 client.command(Command.STOP)
                 client.wait_state(State.STOPPED, 60)
                 time.sleep(0.5)  # the session's recording closes once its worker is gone
-                figures.append((_status(process.pid, "VmRSS") / 1024, int(_status(process.pid, "Threads"))))
+                figures.append((proc_status(process.pid, "VmRSS") / 1024, int(proc_status(process.pid, "Threads"))))
             client.close()
             return figures
         finally:

@@ -615,12 +615,12 @@ def rerun_png(session: Path, out: Path, wait_s: float = 30.0) -> Path | None:
     screenshot is taken wait_s after start. None (and a message) when a tool is missing.
     """
     import os
-    import socket
 
     import cv2
     import numpy as np
     import rerun.blueprint as rrb
 
+    from bench.processes import free_port
     from cellctl.cell.replay import session_config
     from cellctl.cell.rerun_log import RECORDING_FILE, _rerun_executable, blueprint
 
@@ -648,9 +648,7 @@ def rerun_png(session: Path, out: Path, wait_s: float = 30.0) -> Path | None:
         work = Path(temporary)
         layout.save("cellctl", str(work / "figure.rbl"))
         display = next(f":{n}" for n in range(71, 99) if not Path(f"/tmp/.X11-unix/X{n}").exists())
-        with socket.socket() as probe:
-            probe.bind(("127.0.0.1", 0))
-            port = probe.getsockname()[1]
+        port = free_port()
         (work / "runtime").mkdir(mode=0o700)
         env = {
             **os.environ,
