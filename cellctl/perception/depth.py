@@ -537,6 +537,25 @@ def unmixed_depth(
         back = stripe_coverage(across[1], nx[1], ny[1], width_px, lens.psf_sigma_px, angles[1])
         beta = (1.0 - front) * (1.0 - back)
         behind = back * (1.0 - front)  # the back bar's light where the front bar does not cover it
+        front_share = front / np.maximum(front + ratio * behind, 1e-9)
+        if width_pass == 0:
+            # the rest of this pass and the later ones only on the pixels this one leaves eligible
+            # (_eligible: they hold every pixel it chooses, and its least background share; their order kept)
+            valid = measured & (front_share >= FRONT_SHARE)
+            pick = _eligible(measured, front_share, beta, np.where(valid, beta, np.inf).min(axis=1, keepdims=True))
+            if pick is not None:
+                across = [_take_rows(a, pick) for a in across]
+                phasor, inv_cos, z, brightness, back_lag = (
+                    _take_rows(a, pick) for a in (phasor, inv_cos, z, brightness, back_lag)
+                )
+                front, back, beta, behind, front_share = (
+                    _take_rows(a, pick) for a in (front, back, beta, behind, front_share)
+                )
+                measured = _take_rows(measured, pick)
+                slope = slope if np.ndim(slope) == 0 else _take_rows(np.asarray(slope), pick)
+                columns = (_take_rows(columns[0], pick), _take_rows(columns[1], pick), _take_rows(columns[2], pick))
+                nx = [np.broadcast_to(n, pick.shape) for n in (nx[0][:, :1], nx[1][:, :1])]
+                ny = [np.broadcast_to(n, pick.shape) for n in (ny[0][:, :1], ny[1][:, :1])]
         bars = (phasor - beta * background[:, None]) / np.maximum(1.0 - beta, 1e-3)
         # the bars' light: the front bar's (its surface's profile seen through the pixel: profile
         # below the centre line's depth) and the back bar's, layers.brightness as bright and
@@ -546,7 +565,6 @@ def unmixed_depth(
         turn = np.angle(bars * unturn) - lag
         z_pixel = (reference[:, None] + turn / wavenumber) / inv_cos - slope
         z_pixel = z_pixel - profile_m * bar_profile(across[0], width_px, lens.psf_sigma_px, columns)
-        front_share = front / np.maximum(front + ratio * behind, 1e-9)
         valid = measured & (front_share >= FRONT_SHARE)
         least = np.where(valid, beta, np.inf).min(axis=1, keepdims=True)
         chosen = valid & (beta <= least + BETA_SLACK)
@@ -557,25 +575,12 @@ def unmixed_depth(
         known = np.isfinite(estimate) & (estimate > 0)
         width = np.where(known, around.bar_m * focal_px / np.where(known, estimate, 1.0), bar_px)
         width_px = width[:, None]
-        if width_pass == 0 and WIDTH_PASSES > 1:
-            # the later passes only on the pixels this one left eligible (_eligible: their order kept)
-            pick = _eligible(measured, front_share, beta, least)
-            if pick is not None:
-                across = [_take_rows(a, pick) for a in across]
-                phasor, inv_cos, z, brightness, back_lag = (
-                    _take_rows(a, pick) for a in (phasor, inv_cos, z, brightness, back_lag)
-                )
-                measured = _take_rows(measured, pick)
-                slope = slope if np.ndim(slope) == 0 else _take_rows(np.asarray(slope), pick)
-                columns = (_take_rows(columns[0], pick), _take_rows(columns[1], pick), _take_rows(columns[2], pick))
-                nx = [np.broadcast_to(n, pick.shape) for n in (nx[0][:, :1], nx[1][:, :1])]
-                ny = [np.broadcast_to(n, pick.shape) for n in (ny[0][:, :1], ny[1][:, :1])]
     return estimate, _sigma(z_pixel, weight, estimate, z - slope, chosen)
 
 
-# unmixed_depth's passes after the first run on the disc pixels the first left eligible: measured, with a
-# front share at least FRONT_SHARE - PRUNE_SHARE and a background share within BETA_SLACK + PRUNE_BETA of
-# the least (a pass's width moves by a few per cent, a pixel's shares by under 0.05: the same pixels are
+# unmixed_depth's width passes run on the disc pixels the first one's coverages leave eligible: measured,
+# with a front share at least FRONT_SHARE - PRUNE_SHARE and a background share within BETA_SLACK + PRUNE_BETA
+# of the least (a pass's width moves by a few per cent, a pixel's shares by under 0.05: the same pixels are
 # chosen, so the same figures up to rounding)
 PRUNE_BETA = 0.15
 PRUNE_SHARE = 0.1
