@@ -76,3 +76,22 @@ def test_the_docs_cite_only_commands_and_options_that_exist() -> None:
                             drift.append(f"{doc.name}:{number}: cellctl {name} {option}: {wrong} not in {choices}")
     assert not drift, "\n".join(drift)
     assert cited > 50  # the synopses in docs/*.md are read (76 when this was written)
+
+
+def test_the_docs_cite_only_benchmarks_that_exist() -> None:
+    from bench.__main__ import select
+
+    modules = sorted(p.stem for p in (REPO / "bench").glob("bench_*.py"))
+    missing, cited = [], 0
+    for doc in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]:
+        for number, line in enumerate(doc.read_text().splitlines(), 1):
+            for module in re.findall(r"python -m bench\.(\w+)", line):
+                cited += 1
+                if not (REPO / "bench" / f"{module}.py").is_file():
+                    missing.append(f"{doc.name}:{number}: bench.{module}")
+            for name in re.findall(r"python -m bench ([a-z]\w*)", line):
+                cited += 1
+                if not select(modules, [name]):
+                    missing.append(f"{doc.name}:{number}: python -m bench {name}")
+    assert not missing, "\n".join(missing)
+    assert cited > 10
