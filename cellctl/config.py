@@ -121,6 +121,12 @@ Timeout = Annotated[float, Range(0.1, 600.0, "s")]
 TcpSpeed = Annotated[float, Range(0.0, 7000.0, "mm/s", open_low=True)]  # RAPID's v7000 is the fastest speeddata
 
 
+def _check_unit_quaternion(quat_wxyz: tuple[float, float, float, float]) -> None:
+    norm = math.sqrt(sum(q * q for q in quat_wxyz))
+    if abs(norm - 1.0) > 1e-3:
+        raise ValueError(f"quat_wxyz must be a unit quaternion, has norm {norm:.4f}")
+
+
 @dataclass(frozen=True)
 class PoseConfig:
     """A rigid transform written as a position (m) and a unit quaternion (w, x, y, z)."""
@@ -129,9 +135,7 @@ class PoseConfig:
     quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        norm = math.sqrt(sum(q * q for q in self.quat_wxyz))
-        if abs(norm - 1.0) > 1e-3:
-            raise ValueError(f"quat_wxyz must be a unit quaternion, has norm {norm:.4f}")
+        _check_unit_quaternion(self.quat_wxyz)
 
     @property
     def matrix(self) -> np.ndarray:
@@ -308,9 +312,7 @@ class ObstacleConfig:
     quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        norm = math.sqrt(sum(q * q for q in self.quat_wxyz))
-        if abs(norm - 1.0) > 1e-3:
-            raise ValueError(f"quat_wxyz must be a unit quaternion, has norm {norm:.4f}")
+        _check_unit_quaternion(self.quat_wxyz)
 
 
 @dataclass(frozen=True)
