@@ -103,7 +103,7 @@ def _sample(image: NDArray[np.float32], x: NDArray[Any], y: NDArray[Any]) -> NDA
     """Bilinear samples of image at float positions (x, y) (two arrays of one shape); outside = 0."""
     shape = x.shape
     count = x.size
-    columns = 4096  # cv2.remap maps must stay below 32767 on each side
+    columns = max(1, min(4096, count))  # cv2.remap maps must stay below 32767 on each side; no padding for a few
     maps = np.zeros((2, -(-count // columns) * columns), np.float32)
     maps[0, :count], maps[1, :count] = x.ravel(), y.ravel()
     map_x, map_y = maps[0].reshape(-1, columns), maps[1].reshape(-1, columns)
@@ -270,13 +270,16 @@ def retry_crossings(evidence: NDArray[np.float32], crossings: Crossings) -> None
     put when refitted once more (a fit between crossings or across the wrong bar does not), lies within
     0.3 pitch of the candidate and shows bars at least half as strong (evidence integrated across them,
     the first pass's widths) as its nearest fitted crossing does (else, relative to bar_px, as the
-    fitted ones do): faint evidence in a hole (noise, a mixed-pixel trace) is no bar."""
+    fitted ones do): faint evidence in a hole (noise, a mixed-pixel trace) is no bar. The two refits run
+    side by side (_refit: one refine_crossings call per pass for both; a crossing the first accepts keeps
+    that fit)."""
     c = crossings
     widths_px = c.first.widths_px
     failed, fitted = np.flatnonzero(~c.ok), np.flatnonzero(c.ok)
     if len(failed) == 0:
         return
     min_bar_px = 0.5 * c.bar_px[:, None] * np.ones(2)
+    groups: list[Refit] = []
     if len(fitted):
         measured = nanmedian_rows((widths_px[fitted] / c.bar_px[fitted, None]).T)
         strength = np.where(np.isfinite(measured), measured, 1.0)
@@ -293,56 +296,83 @@ def retry_crossings(evidence: NDArray[np.float32], crossings: Crossings) -> None
         agreement = np.abs((c.directions[failed] * c.directions[neighbour]).sum(axis=2)).min(axis=1)
         turned = agreement < math.cos(math.radians(0.5 * (TURNS_DEG[1] - TURNS_DEG[0])))
         index = failed[turned]
-        _refit(evidence, c, index, c.candidates[index], c.directions[neighbour[turned]], min_bar_px[index], 1)
-    failed = np.flatnonzero(~c.ok)
-    _refit(evidence, c, failed, c.first.centres[failed], c.first.directions[failed], min_bar_px[failed], 3)
+        groups.append(Refit(index, c.candidates[index], c.directions[neighbour[turned]], min_bar_px[index], 1))
+    groups.append(Refit(failed, c.first.centres[failed], c.first.directions[failed], min_bar_px[failed], 3))
+    _refit(evidence, c, groups)
 
 
-def _refit(
-    evidence: NDArray[np.float32],
-    crossings: Crossings,
-    index: NDArray[np.int64],
-    start_centres: NDArray[np.float64],
-    start_dirs: NDArray[np.float64],
-    min_bar_px: NDArray[np.float64],
-    free_passes: int = 0,
-) -> None:
-    """retry_crossings' refit of the crossings index from the given starts, after up to free_passes
-    unchecked passes (a fit far off converges over a few; they stop once none moves by STABLE_PX);
-    accepted ones in place."""
-    if len(index) == 0:
-        return
+class Refit(NamedTuple):
+    """One of retry_crossings' refits: the crossings (rows of the Crossings table), their starts
+    (centres (M, 2), directions (M, 2, 2)), the least evidence across each bar (M, 2; refine_crossings'
+    min_bar_px) and the unchecked passes before the checks."""
+
+    rows: NDArray[np.int64]
+    centres: NDArray[np.float64]
+    directions: NDArray[np.float64]
+    min_bar_px: NDArray[np.float64]
+    free_passes: int
+
+
+def _refit(evidence: NDArray[np.float32], crossings: Crossings, refits: list[Refit]) -> None:
+    """retry_crossings' refits, each after up to its free_passes unchecked passes (a fit far off converges
+    over a few; a refit's stop once none of its crossings moves by STABLE_PX), then checked twice; the
+    accepted ones in place, an earlier refit's first. The refits' passes run as one refine_crossings call
+    each (its rows are computed apart: a crossing's fit does not depend on the others in the call; an
+    unchecked pass is one with no residual bound and no least evidence); the spacing along the bars is
+    the table's before any is accepted."""
     c = crossings
-    pitch_px, bar_px = c.pitch_px[index], c.bar_px[index]
-    spacing = spacing_along(c.centres, start_centres, start_dirs, 0.25 * pitch_px)
-    for _ in range(free_passes):
-        moved_to, start_dirs, _, _ = refine_crossings(
-            evidence, start_centres, start_dirs, pitch_px, bar_px, None, spacing, whole_profiles=True
+    live = [r for r in refits if len(r.rows)]
+    starts = [(r.centres, r.directions) for r in live]
+    spacing = [spacing_along(c.centres, r.centres, r.directions, 0.25 * c.pitch_px[r.rows]) for r in live]
+    free = [r.free_passes for r in live]
+    stage = ["free" if f > 0 else "check" for f in free]  # then "again", "done"
+    checked: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]] = [
+        (np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0, np.bool_)) for _ in live
+    ]
+    while any(st != "done" for st in stage):
+        now = [k for k, st in enumerate(stage) if st != "done"]
+        index = np.concatenate([live[k].rows for k in now])
+        centres = np.concatenate([starts[k][0] if stage[k] != "again" else checked[k][0] for k in now])
+        dirs = np.concatenate([starts[k][1] if stage[k] != "again" else checked[k][1] for k in now])
+        bound = {"free": np.inf, "check": RETRY_RESIDUAL_PX, "again": 99.0}
+        residual = np.concatenate([np.full(len(live[k].rows), bound[stage[k]]) for k in now])
+        least = np.concatenate([live[k].min_bar_px * (stage[k] != "free") for k in now])
+        moved_to, new_dirs, valid, _ = refine_crossings(
+            evidence,
+            centres,
+            dirs,
+            c.pitch_px[index],
+            c.bar_px[index],
+            residual,
+            np.concatenate([spacing[k] for k in now]),
+            least,
+            whole_profiles=True,
         )
-        settled = np.linalg.norm(moved_to - start_centres, axis=1).max() < STABLE_PX
-        start_centres = moved_to
-        if settled:
-            break
-    residual = np.full(len(index), RETRY_RESIDUAL_PX)
-    new_centres, new_dirs, valid, _ = refine_crossings(
-        evidence, start_centres, start_dirs, pitch_px, bar_px, residual, spacing, min_bar_px, whole_profiles=True
-    )
-    valid &= np.linalg.norm(new_centres - c.candidates[index], axis=1) < 0.3 * pitch_px
-    valid &= in_image(new_centres, evidence.shape)
-    again, _, valid_again, _ = refine_crossings(
-        evidence,
-        new_centres,
-        new_dirs,
-        pitch_px,
-        bar_px,
-        np.full(len(index), 99.0),
-        spacing,
-        min_bar_px,
-        whole_profiles=True,
-    )
-    valid &= valid_again & (np.linalg.norm(again - new_centres, axis=1) < STABLE_PX)
-    accepted = index[valid]
-    c.centres[accepted], c.directions[accepted], c.ok[accepted] = new_centres[valid], new_dirs[valid], True
+        row = 0
+        for k in now:
+            rows = slice(row, row + len(live[k].rows))
+            row = rows.stop
+            if stage[k] == "free":
+                settled = np.linalg.norm(moved_to[rows] - starts[k][0], axis=1).max() < STABLE_PX
+                starts[k] = (moved_to[rows], new_dirs[rows])
+                free[k] -= 1
+                stage[k] = "check" if settled or free[k] == 0 else "free"
+            elif stage[k] == "check":
+                ok = valid[rows] & in_image(moved_to[rows], evidence.shape)
+                ok &= (
+                    np.linalg.norm(moved_to[rows] - c.candidates[live[k].rows], axis=1) < 0.3 * c.pitch_px[live[k].rows]
+                )
+                checked[k] = (moved_to[rows], new_dirs[rows], ok)
+                stage[k] = "again"
+            else:
+                again_ok = valid[rows] & (np.linalg.norm(moved_to[rows] - checked[k][0], axis=1) < STABLE_PX)
+                checked[k] = (checked[k][0], checked[k][1], checked[k][2] & again_ok)
+                stage[k] = "done"
+    for k, refit in enumerate(live):
+        new_centres, new_dirs_k, accepted = checked[k]
+        accepted = accepted & ~c.ok[refit.rows]  # an earlier refit's acceptance stands
+        at = refit.rows[accepted]
+        c.centres[at], c.directions[at], c.ok[at] = new_centres[accepted], new_dirs_k[accepted], True
 
 
 def spacing_along(
