@@ -88,7 +88,7 @@ def stage_clock() -> Iterator[dict[str, float]]:
             setattr(holder, name, original)
 
 
-def time_stages(rounds: int = 10, log=print) -> dict[str, float]:
+def time_stages(rounds: int = 10, log: Callable[[str], None] = print) -> dict[str, float]:
     """The robust method's CPU milliseconds per frame and stage: the least over rounds (each round
     extracts every view once) of the mean over the views, and the median."""
     import cv2
@@ -126,7 +126,7 @@ def time_stages(rounds: int = 10, log=print) -> dict[str, float]:
     return best
 
 
-def time_methods(log=print) -> dict[str, float]:
+def time_methods(log: Callable[[str], None] = print) -> dict[str, float]:
     """Median milliseconds per frame per method over a few simulated views, one thread."""
     import cv2
 
@@ -164,7 +164,7 @@ def time_methods(log=print) -> dict[str, float]:
     return medians
 
 
-def time_distance_error(log=print) -> float:
+def time_distance_error(log: Callable[[str], None] = print) -> float:
     """CPU milliseconds per frame (least over the views' runs, mean over the views) that the camera's
     measured distance error adds: a calibrated cell's captures carry camera.json "distance_error"
     (cellctl optics, the calibrate step), which extract_grid_points takes off every pixel
