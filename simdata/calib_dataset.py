@@ -198,6 +198,7 @@ class CornerViews:
     target_transform: NDArray[np.float64]  # target_in_base (eye_in_hand) or target_in_tcp
     robot_error: kinematics.KinematicError
     outliers: int
+    outlier_corners: tuple[tuple[int, int], ...] = ()  # (view index, detection id) of each gross corner error
 
 
 def simulate_corner_views(
@@ -290,6 +291,7 @@ def simulate_corner_views(
         pixels = pixels + rng.normal(0.0, pixel_sigma, pixels.shape)
         ids = np.arange(len(points), dtype=np.int64)
         views.append((f"pose_{i:02d}.png", np.asarray(reported, float), Detection(ids, pixels, points)))
+    gross = []
     for _ in range(outliers):  # a corner locked onto the wrong edge
         i = int(rng.integers(len(views)))
         name, tcp, detection = views[i]
@@ -298,7 +300,8 @@ def simulate_corner_views(
         direction = rng.normal(0.0, 1.0, 2)
         pixels[j] += outlier_px * direction / np.linalg.norm(direction)
         views[i] = (name, tcp, Detection(detection.ids, pixels, detection.points_target))
-    return CornerViews(mount, views, camera, true_camera, x, y, robot_error, outliers)
+        gross.append((i, int(detection.ids[j])))
+    return CornerViews(mount, views, camera, true_camera, x, y, robot_error, outliers, tuple(sorted(set(gross))))
 
 
 # ---------------------------------------------------------------- the three-sphere validation scan

@@ -66,3 +66,27 @@ def test_cellctl_calibrate_reports_the_noise_and_the_intrinsics_of_the_real_set(
     payload = json.loads(out.read_text())
     assert set(payload["noise"]) == {"pixel_px", "robot_mm", "robot_mrad", "corners_rejected"}
     assert payload["views_used"] == 15 and len(payload["sigma"]["translation_m"]) == 3
+
+
+@pytest.mark.parametrize("robot_model", [False, True])
+def test_the_robust_pass_keeps_the_real_sets_good_corners_though_its_poses_disagree(real, result, robot_model):
+    """This set's poses and images disagree by ~12 mm per pose. The robust pass rejects corners against
+    the pose error the views show (refine._robust_pass), not the robot's repeatability: the corners it
+    drops are few and the worst of each view's own PnP fit (session 5 with the robot model: 36 dropped,
+    own-PnP residuals 0.07-0.97 px around a median of 0.29, i.e. ordinary corners)."""
+    from cellctl.calibration.handeye import observe, pnp
+    from cellctl.calibration.refine import project
+    from cellctl.geometry import apply_transform
+
+    solved = calibrate(real, robot_model=True) if robot_model else result
+    assert solved.camera is not None
+    kept, dropped = [], []
+    for o in observe(real)[0]:
+        own, _ = pnp(o.detection, solved.camera)
+        pixels = project(apply_transform(own, o.detection.points_target), solved.camera)
+        residual = np.linalg.norm(pixels - o.detection.pixels, axis=1)
+        out = np.isin(o.detection.ids, solved.corners_rejected_ids[o.image])
+        kept += residual[~out].tolist()
+        dropped += residual[out].tolist()
+    assert 0 < len(dropped) <= 0.01 * (len(kept) + len(dropped)), len(dropped)
+    assert min(dropped) > np.percentile(kept, 99), (sorted(dropped), np.percentile(kept, 99))

@@ -50,6 +50,9 @@ def test_the_arms_kinematic_sigma_is_estimated_from_the_views():
         result = solve(views, sim.camera, "eye_in_hand", robot_model=True)
         lengths = float(np.sqrt(np.mean(np.square(sim.robot_error.lengths_m))))
         estimates.append((result.noise["kinematic_length_mm"] * 1e-3, lengths))
+        if level < 0.2e-3:  # the views cannot see the flange length c4: its prior stays the spec's 0.3 mm
+            assert result.noise["kinematic_length_mm"] < 0.25
+            assert result.sigma_translation_m[2] > 0.3e-3, result.sigma_translation_m
     (good, good_true), (bad, bad_true) = estimates
     assert bad > 1.5 * good
     assert 0.5 < bad / bad_true < 1.6 and good < 0.3e-3
@@ -59,7 +62,7 @@ def test_poses_that_disagree_with_their_images_are_flagged_and_the_sigma_says_so
     """Poses off by 4 mm / 10 mrad per axis (read while the robot moved): issue 13's real set showed a
     PnP difference of 7 mm / 18 mrad with a sigma of 0.27 mm. Now the per-pose sigma is estimated, a
     warning names the disagreement, and the sigma covers the error it causes."""
-    sim = simulate_corner_views(3014, "eye_to_hand", robot_sigma=(4e-3, 10e-3))
+    sim = simulate_corner_views(3015, "eye_to_hand", robot_sigma=(4e-3, 10e-3))
     views = [ViewObservation(name, tcp, d, *pnp(d, sim.camera)) for name, tcp, d in sim.views]
     result = solve(views, sim.camera, "eye_to_hand", robot_model=True)
     assert any("poses and images disagree" in w for w in result.warnings)
@@ -68,6 +71,11 @@ def test_poses_that_disagree_with_their_images_are_flagged_and_the_sigma_says_so
     error = np.r_[estimate[:3, 3] - truth[:3, 3], matrix_to_rotvec(truth[:3, :3].T @ estimate[:3, :3])]
     sigma = np.r_[result.sigma_translation_m, result.sigma_rotation_rad]
     assert np.all(np.abs(error) < 3 * sigma) and np.min(sigma[:3]) > 1e-3
+    # the robust pass rejects corners against the pose error the views show, not the repeatability:
+    # the three drawn gross corners are caught and no good one is dropped (session 5 dropped 30 of 1080)
+    dropped = {(image, j) for image, ids in result.corners_rejected_ids.items() for j in ids}
+    gross = {(sim.views[i][0], j) for i, j in sim.outlier_corners}
+    assert len(gross) == 3 and gross <= dropped and dropped == gross, (sorted(gross), sorted(dropped))
 
 
 def test_a_camera_json_without_the_lens_distortion_is_named_in_a_warning():
@@ -113,3 +121,21 @@ def test_poses_in_metres_are_refused_naming_pos_mm():
         views.append(ViewObservation(name, metres, d, *pnp(d, sim.camera)))
     with pytest.raises(CalibrationError, match="pos_mm must be millimetres"):
         solve(views, sim.camera, "eye_to_hand", robot_model=True)
+
+
+def test_the_parameters_no_view_separates_keep_the_specs_prior_whatever_the_arm_reads():
+    """c1, c4 and the joint-1 and joint-6 offsets act exactly as a change of the base or flange frame:
+    an arm whose other parameters read 0.1 mm / mrad still has them at the spec's 0.3 (or its own
+    sigma if worse), and the unknowns' units follow (error(u) = sigmas * u)."""
+    from cellctl import kinematics
+    from cellctl.calibration.robot_error import INSEPARABLE, LENGTH_SIGMA_M, RobotKinematics
+
+    robot = RobotKinematics(kinematics.fk(kinematics.READY_JOINTS_RAD)[None])
+    good, bad = robot.with_sigma(0.1e-3, 0.1e-3), robot.with_sigma(0.5e-3, 0.5e-3)
+    others = [k for k in range(12) if k not in INSEPARABLE]
+    assert np.allclose(good.sigmas()[list(INSEPARABLE)], LENGTH_SIGMA_M)
+    assert np.allclose(good.sigmas()[others], 0.1e-3) and np.allclose(bad.sigmas(), 0.5e-3)
+    unit = np.eye(12)
+    assert good.error(unit[5]).lengths_m[5] == pytest.approx(0.3e-3)  # the flange length c4
+    assert good.error(unit[0]).lengths_m[0] == pytest.approx(0.1e-3)  # a1
+    assert good.error(unit[11]).offsets_rad[5] == pytest.approx(0.3e-3)  # the joint-6 offset

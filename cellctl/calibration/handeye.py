@@ -7,10 +7,12 @@ Steps (each view that fails one is listed in `rejected` with the reason, never s
    if that method's solution does not explain the views (a known failure of some methods on
    noisy data), the best of the other closed forms seeds the refinement instead, with a warning;
 3. refine both unknowns on the reprojection error with a robust loss (refine.py: gross corners
-   dropped, the intrinsics refined within their prior, the robot's poses corrected, the pixel
+   dropped against the robot pose error the views show, the intrinsics refined within their prior,
+   the robot's poses corrected, the pixel
    and robot sigmas estimated from the data), drop the worst view while its residual RMS or its
    pose correction is an outlier among the views, and re-adjust;
-4. sigma from the final adjustment's covariance; without a robot model, plus the part of the
+4. sigma from the final adjustment's covariance (widened where it rests on variances estimated
+   with few degrees of freedom); without a robot model, plus the part of the
    robot's absolute error that no hand-eye data separate from the mount (see robot_accuracy);
    per view, the camera-to-target pose the calibration predicts against the view's own PnP
    (with the refined intrinsics).
@@ -46,6 +48,7 @@ from cellctl.calibration.targets import Detection, DetectionFailure, detect_targ
 from cellctl.errors import CalibrationError
 from cellctl.formats import CalibrationDataset, CameraModel
 from cellctl.geometry import apply_transform, invert_transform, make_transform, skew
+from cellctl.kinematics import KinematicError
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +91,7 @@ class ViewObservation:
     target_in_camera: NDArray[np.float64]
     pnp_rms_px: float
     corners_dropped: int = 0  # corners the detection checks dropped (quality.corner_outliers)
+    joints_rad: NDArray[np.float64] | None = None  # the controller's joints there, when the dataset gives them
 
 
 @dataclass
@@ -114,6 +118,14 @@ class CalibrationResult:
     intrinsics_sigma: dict[str, float] = field(default_factory=dict)
     noise: dict[str, float] = field(default_factory=dict)  # the pixel and robot sigmas the data support
     robot_model: str | None = None
+    # per used view, the detection ids of the corners the adjustment dropped as gross errors (not in the JSON)
+    corners_rejected_ids: dict[str, list[int]] = field(default_factory=dict)
+    kinematic_error: KinematicError | None = None  # with the robot model: the arm's estimated errors (not in the JSON)
+    # the variance of camera_transform's tx ty tz rx ry rz by source (before the tail factors), each
+    # source's degrees of freedom, and the factors on the sigma (refine._tail_factors; not in the JSON)
+    variance_parts: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    variance_dof: dict[str, float] = field(default_factory=dict)
+    tail_factors: NDArray[np.float64] = field(default_factory=lambda: np.ones(6))
 
     @property
     def camera_key(self) -> str:
@@ -194,7 +206,9 @@ def observe(dataset: CalibrationDataset) -> tuple[list[ViewObservation], list[di
             log.warning("%s: %s; view skipped", view.image, failure)
             rejected.append({"image": view.image, "stage": "detection", "reason": str(failure)})
             continue
-        observations.append(ViewObservation(view.image, view.tcp_in_base, detection, target_in_camera, rms, dropped))
+        observations.append(
+            ViewObservation(view.image, view.tcp_in_base, detection, target_in_camera, rms, dropped, view.joints_rad)
+        )
     return observations, rejected
 
 
@@ -478,7 +492,8 @@ def _adjust_with_outlier_rejection(
         sigma_px = pixel_sigma(observations)
         tcp = [o.tcp_in_base for o in observations]
         try:
-            robot = RobotKinematics(np.asarray(tcp)) if options.robot_model else None
+            joints = [o.joints_rad for o in observations]
+            robot = RobotKinematics(np.asarray(tcp), joints=joints) if options.robot_model else None
         except ValueError as error:
             raise CalibrationError(f"robot model irb4600: {error}") from None
         adjustment = adjust(
@@ -585,14 +600,22 @@ def _result(
     corners = _corners(observations)
     rms = _per_view_rms(adjustment, corners, len(observations))
     covariance = adjustment.covariance[:12, :12].copy()
+    order = [3, 4, 5, 0, 1, 2]  # X's parameters as tx ty tz rx ry rz
+    parts = {name: part[order] for name, part in adjustment.variance_parts.items()}
+    dof = dict(adjustment.variance_dof)
     if robot_accuracy is not None:
-        covariance[:6, :6] += constant_robot_error(adjustment.x, robot_accuracy)
+        constant = constant_robot_error(adjustment.x, robot_accuracy)
+        covariance[:6, :6] += constant
+        parts["robot_accuracy"], dof["robot_accuracy"] = np.diag(constant)[order], np.inf
     sigma = np.sqrt(np.clip(np.diag(covariance), 0, None))
     kept = adjustment.residuals_px[adjustment.kept]
     total_rms = float(np.sqrt(np.mean(np.sum(kept**2, axis=1))))
     intrinsics_sd = np.sqrt(np.clip(np.diag(adjustment.covariance)[12 : 12 + len(adjustment.intrinsics)], 0, None))
     counts = np.bincount(corners.view, weights=(~adjustment.kept).astype(float), minlength=len(observations))
     counts += np.array([o.corners_dropped for o in observations])
+    dropped_ids = {
+        o.image: o.detection.ids[~adjustment.kept[corners.view == i]].tolist() for i, o in enumerate(observations)
+    }
     return CalibrationResult(
         mount=mount,
         camera_transform=adjustment.x,
@@ -638,6 +661,11 @@ def _result(
                 }
             ),
         },
+        corners_rejected_ids=dropped_ids,
+        kinematic_error=adjustment.kinematic_error,
+        variance_parts=parts,
+        variance_dof=dof,
+        tail_factors=adjustment.tail_factors[order],
     )
 
 

@@ -18,14 +18,18 @@ moved. With a robot model, the kinematic errors' sigma (one for the six lengths,
 joint offsets) is a variance component too: the spec's sigma is its prior, worth
 KINEMATIC_PRIOR_DOF observations, and the parameters the views determine (redundancy share
 1 - their posterior variance) are the others, so an arm better or worse than the spec gets its own
-sigma, and so do the parameters the views cannot see (the joint-6 offset and the flange length act
-exactly as a change of camera_in_tcp). The covariance of the globals is then (J^T P J)^-1 of the
-final adjustment: the
-intrinsics' and the kinematics' prior uncertainty and the robot's pose errors propagate into X's
-sigma through their correlations.
+sigma, except the parameters the views cannot see (robot_error.INSEPARABLE: the joint-6 offset and
+the flange length act exactly as a change of camera_in_tcp, the joint-1 offset and the shoulder
+height as one of the base frame): they keep the spec's sigma at least, as nothing in the data speaks
+for a better arm there. The covariance of the globals is then (J^T P J)^-1 of the final adjustment:
+the intrinsics' and the kinematics' prior uncertainty and the robot's pose errors propagate into X's
+sigma through their correlations. Where part of a pose parameter's variance rests on a sigma the data
+estimated with few degrees of freedom (the arm's, ~5; the robot poses', ~10), its sigma is widened
+so that 3 sigma is the Student-t interval of a Gaussian's 3 sigma (Satterthwaite; _tail_factors).
 
-Gross corner errors: after the robust (soft-L1) pass, corners whose residual exceeds
-CORNER_OUTLIER_K robust sigmas (per coordinate) are dropped before the plain passes.
+Gross corner errors: the robust (soft-L1) pass is repeated at the robot pose sigma the views show
+(a robust variance factor; _robust_pass), then corners whose residual exceeds CORNER_OUTLIER_K
+robust sigmas (per coordinate) are dropped before the plain passes.
 """
 
 from __future__ import annotations
@@ -38,10 +42,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cellctl.calibration.robot_error import LENGTH_SIGMA_M, OFFSET_SIGMA_RAD, RobotKinematics
+from cellctl.calibration.robot_error import INSEPARABLE, LENGTH_SIGMA_M, OFFSET_SIGMA_RAD, RobotKinematics
 from cellctl.errors import CalibrationError
 from cellctl.formats import CameraModel
 from cellctl.geometry import invert_transform, make_transform, rotvec_to_matrix
+from cellctl.kinematics import KinematicError
 
 INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2")
 CORNER_OUTLIER_K = 4.5  # robust sigmas (per coordinate) beyond which a corner is a gross error
@@ -54,6 +59,15 @@ KINEMATIC_PRIOR_DOF = 2.0
 # it goes to the per-pose errors (poses recorded while moving, a wrong tool frame), not the kinematics.
 KINEMATIC_SIGMA_MAX_FACTOR = 3.0
 PIXEL_SIGMA_FLOOR = 0.01
+ROBUST_SCALE = 3.0  # the soft-L1 pass's scale, in pixel sigmas
+ROBUST_ROUNDS = 4  # soft-L1 passes at most, the robot pose sigma re-estimated after each
+ROBUST_SETTLED = (0.5, 2.0)  # the robot's variance factors within this: its sigma stands
+# The robust pass's pose sigma at most (m, rad): beyond it the views do not fit one rigid mount
+# (handeye refuses them) and freer poses would leave the mount undetermined.
+ROBUST_ROBOT_SIGMA_MAX = (0.02, 0.02)
+ROBUST_GROWTH_MAX = 10.0  # the pose sigma grows at most this much per robust pass (the fit follows it)
+CHI2_3_MEDIAN_OVER_3 = 0.789  # the median of chi-square(3) / 3: the median view's factor of a true sigma
+TAIL_PROBABILITY = 0.99865  # a Gaussian's 3 sigma, one-sided: the sigma's tail factors match it
 ROBOT_SIGMA_FLOOR_M = 0.01e-3
 
 
@@ -85,6 +99,12 @@ class Adjustment:
     robot_sigma: tuple[float, float]  # the robot pose sigma (m, rad) the data support
     variance_factor: float  # a posteriori s0^2 of the final whitened residuals (about 1)
     kinematic_sigma: tuple[float, float] | None = None  # the arm's length (m) and offset (rad) sigma
+    kinematic_error: KinematicError | None = None  # the arm's estimated errors (the inseparable ones stay 0)
+    # the 12 pose parameters' variances (before the tail factors) by source, each source's degrees of
+    # freedom (inf: a stated prior), and the factors applied to their sigma (see _tail_factors)
+    variance_parts: dict[str, NDArray[np.float64]] = dataclasses.field(default_factory=dict)
+    variance_dof: dict[str, float] = dataclasses.field(default_factory=dict)
+    tail_factors: NDArray[np.float64] = dataclasses.field(default_factory=lambda: np.ones(12))
 
 
 def project(points_camera: NDArray[Any], camera: CameraModel) -> NDArray[Any]:
@@ -400,6 +420,122 @@ def _variance_factors(
     return pixel_factor, rot, tra
 
 
+def _robust_pass(problem: _Problem, params: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
+    """The soft-L1 pass, and the solution its corners are judged by: at the robot pose sigma the views
+    show, not the repeatability the adjustment starts from. Poses that disagree with their images (read
+    while moving, an arm off its model without the robot model) would otherwise leave each view's misfit
+    in its corners' residuals, and the gross-corner test would drop good corners. After each pass the
+    pose sigma is rescaled by the median view's variance factor (robust: a view with a wrong or swapped
+    pose keeps its large correction, and its corners their residuals), at most ROBUST_GROWTH_MAX per
+    pass. Returns (the first pass's solution, the start of the plain passes; the judging one); the
+    problem keeps its robot sigma."""
+    start = problem.robot_sigma
+    first = judged = params
+    for round_ in range(ROBUST_ROUNDS):
+        judged, pixel = _levenberg_marquardt(problem, judged, robust_scale=ROBUST_SCALE)
+        if round_ == 0:
+            first = judged
+        robust_weights = 1.0 / np.sqrt(1.0 + (pixel / ROBUST_SCALE) ** 2)
+        normal = _Normal(problem, judged, pixel, robust_weights)
+        _, diag_v = normal.inverse_blocks()
+        rows = (judged[problem.g :] / problem.prior_scale).reshape(-1, 6) ** 2
+        redundancy = np.clip(1.0 - diag_v * normal.prior, 0.05, 1.0)
+        factors = []
+        for part in (slice(3, 6), slice(0, 3)):  # translation, rotation
+            per_view = rows[:, part].sum(axis=1) / redundancy[:, part].sum(axis=1)
+            factors.append(float(np.median(per_view)) / CHI2_3_MEDIAN_OVER_3)
+        if all(ROBUST_SETTLED[0] < f < ROBUST_SETTLED[1] for f in factors) or round_ == ROBUST_ROUNDS - 1:
+            break
+        growth = np.sqrt(np.minimum(factors, ROBUST_GROWTH_MAX**2))
+        problem.set_robot_sigma(
+            (
+                float(np.clip(problem.robot_sigma[0] * growth[0], ROBOT_SIGMA_FLOOR_M, ROBUST_ROBOT_SIGMA_MAX[0])),
+                float(np.clip(problem.robot_sigma[1] * growth[1], ROBOT_SIGMA_FLOOR_M, ROBUST_ROBOT_SIGMA_MAX[1])),
+            )
+        )
+    problem.set_robot_sigma(start)
+    return first, judged
+
+
+def _variance_parts(
+    problem: _Problem, normal: _Normal, cov_g: NDArray[Any], diag_v: NDArray[Any]
+) -> tuple[dict[str, NDArray[np.float64]], dict[str, float]]:
+    """The diagonal of the 12 pose parameters' covariance split by the source of the information
+    (N^-1 = sum_g N^-1 N_g N^-1 for N = sum_g N_g), and each source's degrees of freedom: the corner
+    pixels and the robot poses' rotations and translations have the sigma the data support (their
+    redundancy), the arm's lengths and offsets theirs (the prior's KINEMATIC_PRIOR_DOF and the views'),
+    the intrinsics' priors and the inseparable kinematic parameters held at the spec are stated (inf)."""
+    g, n = problem.g, problem.n
+    size = g + 6 * n
+    full = np.zeros((size, size))
+    full[:g, :g] = normal.n_gg
+    for i in range(n):
+        block = slice(g + 6 * i, g + 6 * i + 6)
+        full[:g, block] = normal.n_gv[i]
+        full[block, :g] = normal.n_gv[i].T
+        full[block, block] = normal.n_vv[i]
+    columns = np.linalg.solve(full, np.eye(size)[:, :12])  # (size, 12): N^-1's first 12 columns
+    squared = columns**2
+
+    def share(index: NDArray[Any] | slice, weight: NDArray[Any] | float = 1.0) -> NDArray[np.float64]:
+        return np.asarray(np.sum(squared[index] * np.reshape(weight, (-1, 1)), axis=0), float)
+
+    robot_weight = normal.prior.ravel()  # (6 n,): rotation then translation of each view, 1 / sigma^2
+    views = np.arange(g, size).reshape(n, 6)
+    parts = {
+        "robot_rotation": share(views[:, :3].ravel(), robot_weight.reshape(n, 6)[:, :3].ravel()),
+        "robot_translation": share(views[:, 3:].ravel(), robot_weight.reshape(n, 6)[:, 3:].ravel()),
+        "intrinsics": share(slice(12, problem.k0)),
+    }
+    redundancy = 1.0 - diag_v * normal.prior
+    dof = {
+        "robot_rotation": float(redundancy[:, :3].sum()),
+        "robot_translation": float(redundancy[:, 3:].sum()),
+        "intrinsics": np.inf,
+    }
+    if problem.kinematics is not None:
+        robot = problem.kinematics
+        held = np.zeros(robot.count, bool)  # the inseparable ones at the spec: a stated prior
+        spec = np.r_[[LENGTH_SIGMA_M] * 6, [OFFSET_SIGMA_RAD] * 6]
+        group = np.r_[[robot.length_sigma_m] * 6, [robot.offset_sigma_rad] * 6]
+        held[list(INSEPARABLE)] = group[list(INSEPARABLE)] <= spec[list(INSEPARABLE)]
+        kinematic = np.arange(problem.k0, g)
+        kinematic_share = 1.0 - np.diag(cov_g)[problem.k0 : g]
+        for name, part in (("inseparable_length_at_spec", slice(0, 6)), ("inseparable_offset_at_spec", slice(6, 12))):
+            mask = np.zeros(robot.count, bool)
+            mask[part] = True
+            parts[name] = share(kinematic[mask & held])
+            dof[name] = np.inf
+        for name, part in (("kinematic_length", slice(0, 6)), ("kinematic_offset", slice(6, 12))):
+            mask = np.zeros(robot.count, bool)
+            mask[part] = True
+            separable = mask & ~held
+            parts[name] = share(kinematic[separable])
+            used = mask.copy()
+            used[list(INSEPARABLE)] = False
+            dof[name] = KINEMATIC_PRIOR_DOF + float(np.clip(kinematic_share[used], 0.0, 1.0).sum())
+    total = np.asarray(columns[:12, :12].diagonal(), float)
+    parts["pixel"] = np.clip(total - sum(parts.values()), 0.0, None)
+    pixel_rows = 2 * len(problem.corners.view) - 12
+    dof["pixel"] = max(1.0, pixel_rows - float(redundancy.sum()) - float(np.sum(1.0 - np.diag(cov_g)[12:])))
+    return parts, dof
+
+
+def _tail_factors(parts: dict[str, NDArray[np.float64]], dof: dict[str, float]) -> NDArray[np.float64]:
+    """Per pose parameter, the factor on its sigma that makes 3 sigma the interval a Gaussian's 3 sigma
+    is (99.73 %) although the variance is partly estimated: a variance made of parts estimated with
+    nu_g degrees of freedom is Student-t distributed with Satterthwaite's nu = (sum v_g)^2 / sum v_g^2 /
+    nu_g (the robot poses' sigma rests on ~10 of them with 20 views: its 3 sigma would hold ~98.7 %)."""
+    from scipy.stats import norm, t
+
+    total = sum(parts.values())
+    spread = sum(v**2 / dof[k] for k, v in parts.items() if np.isfinite(dof[k]))
+    nu = np.where(spread > 0, total**2 / np.maximum(spread, 1e-300), np.inf)
+    quantile = float(norm.ppf(TAIL_PROBABILITY))
+    factors = np.where(np.isfinite(nu), t.ppf(TAIL_PROBABILITY, np.clip(nu, 1.0, None)) / quantile, 1.0)
+    return np.asarray(np.maximum(factors, 1.0), float)
+
+
 def _kinematic_sigma(problem: _Problem, params: NDArray[Any], cov_g: NDArray[Any]) -> tuple[float, float]:
     """The arm's length and offset sigma: the spec's (the prior's, KINEMATIC_PRIOR_DOF observations)
     pooled with the parameters the views determine (their squared estimates over their redundancy)."""
@@ -408,11 +544,14 @@ def _kinematic_sigma(problem: _Problem, params: NDArray[Any], cov_g: NDArray[Any
     u = params[problem.k0 : problem.g]
     share = 1.0 - np.diag(cov_g)[problem.k0 : problem.g]  # redundancy of each prior row
     sigmas = []
-    for group, (current, spec) in enumerate(
-        ((robot.length_sigma_m, LENGTH_SIGMA_M), (robot.offset_sigma_rad, OFFSET_SIGMA_RAD))
-    ):
-        part = slice(6 * group, 6 * group + 6)
-        squares = float(np.sum(u[part] ** 2)) * current**2
+    values = u * robot.sigmas()
+    separable = np.ones(robot.count, bool)
+    separable[list(INSEPARABLE)] = False
+    for group, spec in enumerate((LENGTH_SIGMA_M, OFFSET_SIGMA_RAD)):
+        part = np.zeros(robot.count, bool)
+        part[6 * group : 6 * group + 6] = True
+        part &= separable  # the inseparable ones have no redundancy: their estimates are the prior's zero
+        squares = float(np.sum(values[part] ** 2))
         redundancy = float(np.clip(share[part], 0.0, 1.0).sum())
         pooled = np.sqrt((KINEMATIC_PRIOR_DOF * spec**2 + squares) / (KINEMATIC_PRIOR_DOF + redundancy))
         sigmas.append(min(float(pooled), KINEMATIC_SIGMA_MAX_FACTOR * spec))
@@ -424,9 +563,9 @@ def _set_kinematic_sigma(problem: _Problem, params: NDArray[Any], sigma: tuple[f
     assert problem.kinematics is not None
     old = problem.kinematics
     params = params.copy()
-    params[problem.k0 : problem.k0 + 6] *= old.length_sigma_m / sigma[0]
-    params[problem.k0 + 6 : problem.g] *= old.offset_sigma_rad / sigma[1]
-    problem.kinematics = old.with_sigma(*sigma)
+    new = old.with_sigma(*sigma)
+    params[problem.k0 : problem.g] *= old.sigmas() / new.sigmas()
+    problem.kinematics = new
     problem._flange = None
     return params
 
@@ -467,8 +606,8 @@ def adjust(
     params = np.zeros(problem.g + 6 * problem.n)
     kept = np.ones(len(corners.view), bool)
     if robust:
-        params, _ = _levenberg_marquardt(problem, params, robust_scale=3.0)
-        residuals = problem.pixel_residuals(params)
+        params, judged = _robust_pass(problem, params)
+        residuals = problem.pixel_residuals(judged)
         scale = 1.4826 * float(np.median(np.abs(residuals - np.median(residuals, axis=0))))
         limit = max(CORNER_OUTLIER_FLOOR_PX, CORNER_OUTLIER_K * scale)
         kept = np.all(np.abs(residuals) <= limit, axis=1)
@@ -513,8 +652,12 @@ def adjust(
     residuals = np.r_[pixel, problem.prior_rows(params)]
     dof = max(1, 2 * len(problem.corners.view) - 12)
     variance_factor = float(residuals @ residuals / dof)
-    cov_g, _ = normal.inverse_blocks()
+    cov_g, diag_v = normal.inverse_blocks()
     covariance = cov_g * max(1.0, variance_factor)
+    parts, part_dof = _variance_parts(problem, normal, cov_g, diag_v)
+    parts = {k: v * max(1.0, variance_factor) for k, v in parts.items()}
+    tail = _tail_factors(parts, part_dof)
+    covariance[:12, :12] *= np.outer(tail, tail)
     x, y = problem.transforms(params)
     corrections = params[problem.g :].reshape(-1, 6)
     normalised = np.sqrt(np.mean((params[problem.g :] / problem.prior_scale).reshape(-1, 6) ** 2, axis=1))
@@ -548,4 +691,8 @@ def adjust(
         problem.robot_sigma,
         variance_factor,
         kinematic_sigma,
+        None if problem.kinematics is None else problem.kinematics.error(params[problem.k0 : problem.g]),
+        parts,
+        part_dof,
+        tail,
     )

@@ -3,23 +3,35 @@
 The reported flange poses are the nominal kinematics of the robot's joints (recovered by inverse
 kinematics, the branch nearest the ready posture); the true ones follow from the 12 parameters of
 cellctl.kinematics.KinematicError, estimated in units of their prior sigma: the part the views
-determine is estimated, and the part they cannot (the joint-6 offset and the flange length act
-exactly as a change of camera_in_tcp) enters the sigma through its prior.
+determine is estimated, and the part they cannot (INSEPARABLE: the joint-6 offset and the flange
+length act exactly as a change of the flange frame, camera_in_tcp; the joint-1 offset and the
+shoulder height as one of the base frame) enters the sigma through its prior, never below the spec's.
 """
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from cellctl import kinematics
+from cellctl.geometry import transform_difference
 
 # An IRB 4600 without the Absolute Accuracy option: tenths of a mm and of a mrad per parameter.
 LENGTH_SIGMA_M = 0.3e-3
 OFFSET_SIGMA_RAD = 0.3e-3
+# Recorded joints must give the reported pose (the controller computes one from the other) to this.
+JOINTS_MATCH_M = 1e-3
+JOINTS_MATCH_RAD = 1e-3
+# The parameters no hand-eye data separate from the two transforms (indices into the 12 unknowns,
+# lengths a1 a2 c1 c2 c3 c4 then the six joint offsets): c1 and the joint-1 offset move the whole arm
+# in the base frame (a change of target_in_base eye-in-hand, of camera_in_base eye-to-hand), c4 and
+# the joint-6 offset move the flange in its own frame (camera_in_tcp, target_in_tcp). The views say
+# nothing about them, so their prior sigma is the spec's at least, whatever the arm's others read.
+INSEPARABLE = (2, 5, 6, 11)
 
 
 class RobotKinematics:
@@ -33,14 +45,28 @@ class RobotKinematics:
         tcp_in_base: NDArray[Any],
         length_sigma_m: float = LENGTH_SIGMA_M,
         offset_sigma_rad: float = OFFSET_SIGMA_RAD,
+        joints: Sequence[NDArray[Any] | None] | None = None,
     ) -> None:
-        joints = []
+        """joints: the joints the controller reported at each pose where known (the pose does not say
+        which inverse-kinematics branch the arm was in, and the errors act differently in each);
+        elsewhere the branch nearest the ready posture."""
+        chosen = []
         for i, tcp in enumerate(np.asarray(tcp_in_base, float)):
-            q = kinematics.ik_nearest(tcp, kinematics.READY_JOINTS_RAD)
-            if q is None:
-                raise ValueError(f"view {i}: the reported flange pose is outside the IRB 4600's reach")
-            joints.append(q)
-        self.joints = np.array(joints)
+            given = joints[i] if joints is not None else None
+            if given is None:
+                q = kinematics.ik_nearest(tcp, kinematics.READY_JOINTS_RAD)
+                if q is None:
+                    raise ValueError(f"view {i}: the reported flange pose is outside the IRB 4600's reach")
+            else:
+                q = np.asarray(given, float).reshape(6)
+                moved, turned = transform_difference(kinematics.fk(q), tcp)
+                if moved > JOINTS_MATCH_M or turned > JOINTS_MATCH_RAD:
+                    raise ValueError(
+                        f"view {i}: its joints put the flange {moved * 1000:.1f} mm / {turned * 1000:.1f} mrad from "
+                        "its reported pose (joints and pose of different moments or robots?)"
+                    )
+            chosen.append(q)
+        self.joints = np.array(chosen)
         self.length_sigma_m = length_sigma_m
         self.offset_sigma_rad = offset_sigma_rad
         tcp = np.asarray(tcp_in_base, float)
@@ -52,10 +78,17 @@ class RobotKinematics:
         other.length_sigma_m, other.offset_sigma_rad = length_sigma_m, offset_sigma_rad
         return other
 
+    def sigmas(self) -> NDArray[np.float64]:
+        """(12,) prior sigma of each unknown (m, rad): the group's, the spec's at least where INSEPARABLE."""
+        sigma = np.r_[[self.length_sigma_m] * 6, [self.offset_sigma_rad] * 6]
+        spec = np.r_[[LENGTH_SIGMA_M] * 6, [OFFSET_SIGMA_RAD] * 6]
+        index = list(INSEPARABLE)
+        sigma[index] = np.maximum(sigma[index], spec[index])
+        return np.asarray(sigma, float)
+
     def error(self, u: NDArray[Any]) -> kinematics.KinematicError:
-        lengths = (self.length_sigma_m * np.asarray(u[:6], float)).tolist()
-        offsets = (self.offset_sigma_rad * np.asarray(u[6:12], float)).tolist()
-        return kinematics.KinematicError(tuple(lengths), tuple(offsets))
+        values = (self.sigmas() * np.asarray(u[:12], float)).tolist()
+        return kinematics.KinematicError(tuple(values[:6]), tuple(values[6:]))
 
     def poses(self, u: NDArray[Any]) -> NDArray[np.float64]:
         """(n, 4, 4) flange poses with the kinematic errors u."""
