@@ -56,3 +56,20 @@ def test_joints_that_are_not_six_numbers_are_one_line_naming_the_field(tmp_path)
     path.write_text(json.dumps({"camera": "cam0", "tcp": tcp, "joints_deg": [0, 0, 0, 0, 0]}))
     with pytest.raises(FormatError, match=r"pose\.json: field 'joints_deg' must be 6 finite numbers"):
         read_capture_pose(path)
+
+
+def test_the_hand_eye_robot_model_takes_the_recorded_joints_and_refuses_joints_of_another_pose():
+    from cellctl.calibration.robot_error import RobotKinematics
+
+    other = JOINTS * 0.5
+    tcp = np.array([kinematics.fk(JOINTS), kinematics.fk(other)])
+    guessed = RobotKinematics(tcp)  # no joints: the branch nearest the ready posture, another one for JOINTS
+    assert not np.allclose(guessed.joints[0], JOINTS, atol=1e-3)
+    recorded = RobotKinematics(tcp, joints=[JOINTS, None])
+    assert np.allclose(recorded.joints[0], JOINTS) and np.allclose(recorded.joints[1], guessed.joints[1])
+    # the two branches put a real arm's flange apart: the model must know which one the arm was in
+    error = kinematics.KinematicError((0.0,) * 6, (0.0, 0.0, 0.0, 0.3e-3, 0.3e-3, 0.0))
+    apart = np.linalg.norm(error.true_flange(JOINTS)[:3, 3] - error.true_flange(guessed.joints[0])[:3, 3])
+    assert apart > 5e-5
+    with pytest.raises(ValueError, match=r"view 1: its joints put the flange .* mm .* from its reported pose"):
+        RobotKinematics(tcp, joints=[JOINTS, JOINTS])
