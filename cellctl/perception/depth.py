@@ -504,9 +504,6 @@ def unmixed_depth(
     z = np.take(depth_m, at).astype(np.float64)
     measured = inside & np.isfinite(z)
     z = np.where(measured, z, 0.0)
-    brightness = np.asarray(np.take(amplitude, at), np.float64)
-    phasor = _phasors(z, brightness, inv_cos, mixing_range_m(camera))
-    phasor = without_halo(phasor, cols, rows, around)
     background = around.phasor if around.phasor is not None else np.zeros(len(centres), np.complex128)
     # the holes' background without its halo (the halo is smooth: as at the crossing)
     background = without_halo(
@@ -521,41 +518,44 @@ def unmixed_depth(
     # phases relative to the disc's median ray length: differences stay far below half the range
     reference = nanmedian_rows(np.where(measured, z * inv_cos, np.nan))
     reference = np.where(np.isfinite(reference), reference, 0.0)
-    slope = 0.0 if gradient is None else gradient[:, 0, None] * du_c + gradient[:, 1, None] * dv_c
     width_px = bar_px[:, None]  # (N, 1): broadcast against the disc by the lens functions
     layers = layers if layers is not None else Layers(around.bar_m, 1.0)
     gap_m, ratio = layers.gap_m, layers.brightness
     # a ray meets the front bar's round surface r / sin(ray, bar) deep (the profile's depth, z)
     profile_m = (0.5 * around.bar_m * front_profile_scale(centres, front_dirs, gradient, reference, camera))[:, None]
     estimate = np.full(len(centres), np.nan)
+    # the first pass's coverages on the whole disc; everything after them, in this pass and the later
+    # ones, only on the pixels they leave eligible (_eligible: they hold every pixel a pass chooses, and
+    # its least background share; their order kept)
+    front = stripe_coverage(across[0], nx[0], ny[0], width_px, lens.psf_sigma_px, angles[0])
+    back = stripe_coverage(across[1], nx[1], ny[1], width_px, lens.psf_sigma_px, angles[1])
+    beta = (1.0 - front) * (1.0 - back)
+    behind = back * (1.0 - front)  # the back bar's light where the front bar does not cover it
+    front_share = front / np.maximum(front + ratio * behind, 1e-9)
+    valid = measured & (front_share >= FRONT_SHARE)
+    pick = _eligible(measured, front_share, beta, np.where(valid, beta, np.inf).min(axis=1, keepdims=True))
+    if pick is not None:
+        cols, rows, at, inv_cos, z, du_c, dv_c = (_take_rows(a, pick) for a in (cols, rows, at, inv_cos, z, du_c, dv_c))
+        across = [_take_rows(a, pick) for a in across]
+        front, back, beta, behind, front_share = (_take_rows(a, pick) for a in (front, back, beta, behind, front_share))
+        measured = _take_rows(measured, pick)
+        nx = [np.broadcast_to(n, pick.shape) for n in (nx[0][:, :1], nx[1][:, :1])]
+        ny = [np.broadcast_to(n, pick.shape) for n in (ny[0][:, :1], ny[1][:, :1])]
+    brightness = np.asarray(np.take(amplitude, at), np.float64)
+    phasor = _phasors(z, brightness, inv_cos, mixing_range_m(camera))
+    phasor = without_halo(phasor, cols, rows, around)
+    slope = 0.0 if gradient is None else gradient[:, 0, None] * du_c + gradient[:, 1, None] * dv_c
     # the passes' constant phasors: the back bar's lag and the disc's reference phase
     back_lag = np.exp(1j * wavenumber * gap_m * inv_cos)
     unturn = np.exp(-1j * wavenumber * reference)[:, None]
     columns = profile_offsets(across[0])  # the front bar's profile: its table columns
     for width_pass in range(WIDTH_PASSES):
-        front = stripe_coverage(across[0], nx[0], ny[0], width_px, lens.psf_sigma_px, angles[0])
-        back = stripe_coverage(across[1], nx[1], ny[1], width_px, lens.psf_sigma_px, angles[1])
-        beta = (1.0 - front) * (1.0 - back)
-        behind = back * (1.0 - front)  # the back bar's light where the front bar does not cover it
-        front_share = front / np.maximum(front + ratio * behind, 1e-9)
-        if width_pass == 0:
-            # the rest of this pass and the later ones only on the pixels this one leaves eligible
-            # (_eligible: they hold every pixel it chooses, and its least background share; their order kept)
-            valid = measured & (front_share >= FRONT_SHARE)
-            pick = _eligible(measured, front_share, beta, np.where(valid, beta, np.inf).min(axis=1, keepdims=True))
-            if pick is not None:
-                across = [_take_rows(a, pick) for a in across]
-                phasor, inv_cos, z, brightness, back_lag = (
-                    _take_rows(a, pick) for a in (phasor, inv_cos, z, brightness, back_lag)
-                )
-                front, back, beta, behind, front_share = (
-                    _take_rows(a, pick) for a in (front, back, beta, behind, front_share)
-                )
-                measured = _take_rows(measured, pick)
-                slope = slope if np.ndim(slope) == 0 else _take_rows(np.asarray(slope), pick)
-                columns = (_take_rows(columns[0], pick), _take_rows(columns[1], pick), _take_rows(columns[2], pick))
-                nx = [np.broadcast_to(n, pick.shape) for n in (nx[0][:, :1], nx[1][:, :1])]
-                ny = [np.broadcast_to(n, pick.shape) for n in (ny[0][:, :1], ny[1][:, :1])]
+        if width_pass > 0:
+            front = stripe_coverage(across[0], nx[0], ny[0], width_px, lens.psf_sigma_px, angles[0])
+            back = stripe_coverage(across[1], nx[1], ny[1], width_px, lens.psf_sigma_px, angles[1])
+            beta = (1.0 - front) * (1.0 - back)
+            behind = back * (1.0 - front)
+            front_share = front / np.maximum(front + ratio * behind, 1e-9)
         bars = (phasor - beta * background[:, None]) / np.maximum(1.0 - beta, 1e-3)
         # the bars' light: the front bar's (its surface's profile seen through the pixel: profile
         # below the centre line's depth) and the back bar's, layers.brightness as bright and
