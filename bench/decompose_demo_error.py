@@ -262,6 +262,29 @@ def decompose(
     return results
 
 
+def resolved(demo_out: Path, camera: str) -> dict[str, tuple[Array, Any]]:
+    """The demo's calibration dataset solved again as the calibrate step does (robot model), with the
+    joints its poses.json recorded and with the branch nearest READY instead: {label: (mount, estimated
+    KinematicError)}."""
+    import dataclasses
+
+    from cellctl.calibration import calibrate
+    from cellctl.formats import read_calibration_dataset
+
+    sessions = sorted(demo_out.glob("sessions/*-calibrate"))
+    if not sessions:
+        raise SystemExit(f"{demo_out}: no calibrate session to solve again")
+    dataset = read_calibration_dataset(sessions[-1] / "calibration_datasets" / camera)
+    if any(view.joints_rad is None for view in dataset.views):
+        raise SystemExit(f"{dataset.folder / 'poses.json'}: no joints_deg (a demo before 40c9cb2)")
+    guessed = dataclasses.replace(dataset, views=tuple(dataclasses.replace(v, joints_rad=None) for v in dataset.views))
+    out = {}
+    for label, data in (("re-solved, joints nearest READY", guessed), ("re-solved, recorded joints", dataset)):
+        result = calibrate(data, "tsai", robot_model=True)
+        out[label] = (np.asarray(result.camera_transform, float), result.kinematic_error)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("demo_out", type=Path)
@@ -270,6 +293,12 @@ def main() -> None:
     parser.add_argument("--views", action="store_true", help="print the per-view table")
     parser.add_argument("--json", type=Path, help="write the figures here")
     parser.add_argument("--calibration", type=Path, help="another CAM.json (camera_in_tcp) in place of the session's")
+    parser.add_argument(
+        "--resolve",
+        action="store_true",
+        help="also solve the calibration dataset again (recorded joints / READY branch) and georeference with its "
+        "kinematic estimate (what the method could do; controller frame)",
+    )
     args = parser.parse_args()
     from cellctl.cell.replay import session_config
     from cellctl.cell.simcell import SimScene, true_camera_in_tcp
@@ -323,6 +352,46 @@ def main() -> None:
                     f"(normal {row['pose_error_normal_mm']:+.2f})  mount "
                     f"{' '.join(f'{v:+.2f}' for v in row['mount_part_base_mm'])}  arm "
                     f"{' '.join(f'{v:+.2f}' for v in row['arm_part_base_mm'])}"
+                )
+    if args.resolve:
+        if recorded is None:
+            raise SystemExit("--resolve needs the joints recorded in pose.json (a demo after 40c9cb2)")
+        from cellctl import kinematics
+
+        truth = apply_transform(invert_transform(base), crossings)
+        normals = mesh_normals(truth, config.mesh.pitch_m, np.mean([reported[n][:3, 3] for n in found], axis=0))
+        names = sorted(found)
+        print("-- controller frame, the calibration solved again")
+        for label, (mount, estimate) in resolved(args.demo_out, camera.name).items():
+            t, r = transform_difference(mount, flange @ true_mount)
+            for corrected in (False, True):
+                if corrected and estimate is None:
+                    continue
+                poses = {
+                    n: (
+                        reported[n] @ invert_transform(kinematics.fk(joints[n])) @ estimate.true_flange(joints[n])
+                        if corrected
+                        else reported[n]
+                    )
+                    @ mount
+                    for n in names
+                }
+                views = [apply_transform(poses[n], found[n][0]) for n in names]
+                origins = np.array([poses[n][:3, 3] for n in names])
+                f = score(
+                    fuse(views, origins, [found[n][1] for n in names], config), truth, normals, config.mesh.pitch_m
+                )
+                key = f"{label}{', flanges by its kinematic estimate' if corrected else ''}"
+                results.setdefault("resolved", {})[key] = {
+                    **f,
+                    "mount_error_mm": t * 1000,
+                    "mount_error_mrad": r * 1000,
+                }
+                print(
+                    f"{key:<70} mount {t * 1000:.3f} mm / {r * 1000:.3f} mrad; RMSE {f['rmse_mm']:.3f} mm (max "
+                    f"{f['max_error_mm']:.2f}); normal mean {f['normal_mean_mm']:+.3f}, tangential "
+                    f"{f['tangential_rms_mm']:.3f}",
+                    flush=True,
                 )
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=1))
