@@ -195,3 +195,47 @@ def test_unmixed_depth_on_the_eligible_pixels_is_the_whole_discs() -> None:
     assert whole.points_m.shape == pruned.points_m.shape
     assert np.abs(pruned.points_m - whole.points_m).max() < 1e-12
     assert np.abs(pruned.sigma_m - whole.sigma_m).max() < 1e-12
+
+
+def test_refine_crossings_rows_are_fitted_apart() -> None:
+    # retry_crossings runs its two refits as one refine_crossings call per pass (crossings._refit): a
+    # row's fit must not depend on the other rows of the call, nor an unchecked pass on the bounds
+    # it leaves out (no residual bound = an infinite one, no least evidence = none)
+    from cellctl.formats import read_capture
+    from cellctl.perception.crossings import refine_crossings
+    from cellctl.perception.robust import Scale, bar_evidence, crossing_candidates_in
+
+    capture = read_capture(Path(__file__).parent / "data" / "capture_planar")
+    focal = 0.5 * (capture.camera.fx + capture.camera.fy)
+    z_m = float(np.nanmedian(capture.depth_m))
+    scale = Scale(z_m, focal * 0.05 / z_m, focal * 0.004 / z_m)
+    evidence, _ = bar_evidence(capture.depth_m, max(3, int(0.4 * scale.pitch_px) | 1))
+    candidates, directions = crossing_candidates_in(evidence, (0.0, 0.5 * np.pi), scale)
+    n = len(candidates)
+    assert n >= 50
+    pitch, bar = np.full(n, scale.pitch_px), np.full(n, scale.bar_px)
+    spacing = np.full((n, 2), np.inf)
+    residual, least = np.full(n, 0.5), np.full((n, 2), 0.3 * scale.bar_px)
+    whole = refine_crossings(evidence, candidates, directions, pitch, bar, residual, spacing, least, True)
+    for i in (0, n // 2, n - 1):
+        alone = refine_crossings(
+            evidence,
+            candidates[i : i + 1],
+            directions[i : i + 1],
+            pitch[i : i + 1],
+            bar[i : i + 1],
+            residual[i : i + 1],
+            spacing[i : i + 1],
+            least[i : i + 1],
+            True,
+        )
+        for got, expected in zip(alone, whole, strict=True):
+            assert np.array_equal(got[0], expected[i], equal_nan=True)
+    unchecked = refine_crossings(evidence, candidates, directions, pitch, bar, None, spacing, whole_profiles=True)
+    bounded = refine_crossings(
+        evidence, candidates, directions, pitch, bar, np.full(n, np.inf), spacing, np.zeros((n, 2)), True
+    )
+    assert np.array_equal(unchecked.centres, bounded.centres) and np.array_equal(
+        unchecked.directions, bounded.directions
+    )
+    assert np.array_equal(unchecked.widths_px, bounded.widths_px, equal_nan=True)
