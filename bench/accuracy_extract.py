@@ -26,6 +26,7 @@ import argparse
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -67,14 +68,14 @@ class View:
     visible: np.ndarray
 
 
-def paper_scene(background_m: float = 2.0):
+def paper_scene(background_m: float = 2.0) -> Any:
     from drivers.sim.scenes import scene_by_name
 
     size = (12 * PITCH_M, 11 * PITCH_M)  # 13 x 12 crossings
     return scene_by_name("mesh_planar", pitch_m=PITCH_M, bar_diameter_m=BAR_M, size_m=size, background_m=background_m)
 
 
-def render_view(scene, camera, distance_m: float, angle_deg: float, seed: int, frames: int = FRAMES) -> View:
+def render_view(scene: Any, camera: Any, distance_m: float, angle_deg: float, seed: int, frames: int = FRAMES) -> View:
     """Render one view; truth: every crossing of the mesh (camera frame) and the visible ones."""
     from cellctl.geometry import apply_transform, invert_transform
     from drivers.sim.render import render_frame
@@ -89,7 +90,7 @@ def render_view(scene, camera, distance_m: float, angle_deg: float, seed: int, f
     return View(distance_m, angle_deg, frame.depth_m, frame.intensity, crossings, visible)
 
 
-def clear_of_border(crossings_m: np.ndarray, camera, bar_m: float) -> np.ndarray:
+def clear_of_border(crossings_m: np.ndarray, camera: Any, bar_m: float) -> np.ndarray:
     """Crossings whose bars stay in the image for at least one apparent bar width from the crossing.
 
     The renderer counts a crossing visible if its centre projects into the image; one within a bar
@@ -100,10 +101,10 @@ def clear_of_border(crossings_m: np.ndarray, camera, bar_m: float) -> np.ndarray
     v = camera.fy * crossings_m[:, 1] / z + camera.cy
     margin = 0.5 * (camera.fx + camera.fy) * bar_m / z - 0.5  # pixel centres run from 0 to size - 1
     inside_u = (u >= margin) & (u <= camera.width - 1 - margin)
-    return inside_u & (v >= margin) & (v <= camera.height - 1 - margin)
+    return np.asarray(inside_u & (v >= margin) & (v <= camera.height - 1 - margin))
 
 
-def default_stray_share(camera, method: str) -> float:
+def default_stray_share(camera: Any, method: str) -> float:
     """The stray light share a method is given: robust the camera's calibrated one (CameraModel.stray_share)
     or, while the camera carries none, the simulated lens's (what a calibration would give); others none."""
     if method != "robust":
@@ -112,7 +113,9 @@ def default_stray_share(camera, method: str) -> float:
     return float(calibrated) if calibrated is not None else simulated_stray_share()
 
 
-def evaluate(view: View, camera, method: str, bar_known: bool = True, stray_share: float | None = None) -> dict:
+def evaluate(
+    view: View, camera: Any, method: str, bar_known: bool = True, stray_share: float | None = None
+) -> dict[str, Any]:
     """One method on one view (one row). stray_share None: default_stray_share; "robust, stray light
     not corrected" (like "paper") gets 0. The row keeps its Score ("score") for the common subset."""
     from cellctl.perception import extract_grid_points
@@ -140,11 +143,11 @@ def score_row(
     distance_m: float,
     angle_deg: float,
     method: str,
-    result,
+    result: Any,
     detected: int,
     ms: float = float("nan"),
     stray_share: float = 0.0,
-) -> dict:
+) -> dict[str, Any]:
     """The row of one method on one view (one seed) from its Score; detected: see detected_in_image."""
     return {
         "detected": detected,
@@ -169,7 +172,7 @@ def reference_of(method: str) -> str:
     return "robust" if method == REFERENCE else REFERENCE
 
 
-def add_common(view_rows: list[dict]) -> None:
+def add_common(view_rows: list[dict[str, Any]]) -> None:
     """Rows of one view (one noise seed, one per method): each gets "common_errors_m", its errors on
     the crossings it and reference_of(its method) both matched, in the same order for both, and
     "common_n", "common_sigma_mm", "common_rms_mm"."""
@@ -188,7 +191,7 @@ def add_common(view_rows: list[dict]) -> None:
 COUNTS = ("found", "visible", "false", "extracted", "detected", "common_n", "ms")
 
 
-def pool(seed_rows: list[dict]) -> dict:
+def pool(seed_rows: list[dict[str, Any]]) -> dict[str, Any]:
     """One method on one view over several noise seeds: counts (and ms) the mean per seed; sigma, bias
     and RMS (all and common subset) over the errors of all seeds pooled. One seed: its row unchanged."""
     from cellctl.perception.scoring import bias_mm, rms_mm, sigma_mm
@@ -216,7 +219,7 @@ def pool(seed_rows: list[dict]) -> dict:
     return out
 
 
-def detected_in_image(pixels: np.ndarray, view: View, camera) -> int:
+def detected_in_image(pixels: np.ndarray, view: View, camera: Any) -> int:
     """Visible crossings with an extracted point within a quarter of the local grid spacing in the
     image, whatever its depth: detection apart from range accuracy."""
     from scipy.spatial import cKDTree
@@ -230,7 +233,13 @@ def detected_in_image(pixels: np.ndarray, view: View, camera) -> int:
     return int(np.sum(view.visible & (distance <= 0.25 * spacing)))
 
 
-def run(distances=DISTANCES_M, angles=ANGLES_DEG, seed: int = 0, log=print, seeds: int = 1) -> list[dict]:
+def run(
+    distances: tuple[float, ...] = DISTANCES_M,
+    angles: tuple[float, ...] = ANGLES_DEG,
+    seed: int = 0,
+    log: Any = print,
+    seeds: int = 1,
+) -> list[dict[str, Any]]:
     """Every view with every method (paper, robust, robust without stray light correction), each view
     rendered with `seeds` noise seeds; one pooled row per view and method (see pool)."""
     from drivers.sim.optics import helios_camera_model
@@ -260,7 +269,7 @@ def run(distances=DISTANCES_M, angles=ANGLES_DEG, seed: int = 0, log=print, seed
     return rows
 
 
-def _fmt(values) -> str:
+def _fmt(values: Any) -> str:
     return " ".join(f"{v:5.1f}" if np.isfinite(v) else "  -  " for v in values)
 
 
@@ -269,15 +278,15 @@ def _count(value: float) -> str:
     return f"{value:.0f}" if float(value).is_integer() else f"{value:.1f}"
 
 
-def _xyz(values) -> str:
+def _xyz(values: Any) -> str:
     return " / ".join(f"{v:.1f}" if np.isfinite(v) else "-" for v in values)
 
 
-def view_name(row: dict) -> str:
+def view_name(row: dict[str, Any]) -> str:
     return f"{row['distance_m']:.1f} m {row['angle_deg']:.0f} deg"
 
 
-def table(rows: list[dict]) -> str:
+def table(rows: list[dict[str, Any]]) -> str:
     """One line per view and method: counts, sigma, bias and RMS per axis, and sigma and RMS on the common subset."""
     lines = [
         "| distance m | angle deg | method | found / visible | detected in image | false "
@@ -295,19 +304,19 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def near_and_far(rows: list[dict]) -> tuple[list[dict], list[dict]]:
+def near_and_far(rows: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """The rows of views up to NEAR_M, and of views at FAR_M."""
     near = [r for r in rows if r["distance_m"] <= NEAR_M + 1e-9]
     far = [r for r in rows if abs(r["distance_m"] - FAR_M) <= 1e-9]
     return near, far
 
 
-def pooled(rows: list[dict], part: str, whole: str) -> float:
+def pooled(rows: list[dict[str, Any]], part: str, whole: str) -> float:
     """A share pooled over rows: the sum of one count over the sum of another (e.g. found / visible)."""
-    return sum(r[part] for r in rows) / max(sum(r[whole] for r in rows), 1)
+    return float(sum(r[part] for r in rows) / max(sum(r[whole] for r in rows), 1))
 
 
-def summary(rows: list[dict]) -> str:
+def summary(rows: list[dict[str, Any]]) -> str:
     """The issue's targets, checked per method."""
     out = []
     for method in dict.fromkeys(r["method"] for r in rows):
@@ -337,12 +346,12 @@ class Check:
     detail: str = ""
 
 
-def _worst_axis(values_mm) -> str:
+def _worst_axis(values_mm: Any) -> str:
     axis = int(np.nanargmax(values_mm)) if np.any(np.isfinite(values_mm)) else 0
     return f"{'XYZ'[axis]} {values_mm[axis]:.2f} mm" if np.isfinite(values_mm[axis]) else "no figure"
 
 
-def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
+def target_checks(rows: list[dict[str, Any]], method: str = "robust") -> list[Check]:
     """The issue's targets for `method`, each checked on every view it concerns (a view without a
     figure fails); detail gives the figure pooled over those views."""
     mine = [r for r in rows if r["method"] == method]
@@ -408,13 +417,13 @@ def target_checks(rows: list[dict], method: str = "robust") -> list[Check]:
     return checks
 
 
-def beats_checks(rows: list[dict], method: str = "robust", reference: str = REFERENCE) -> list[Check]:
+def beats_checks(rows: list[dict[str, Any]], method: str = "robust", reference: str = REFERENCE) -> list[Check]:
     """Does `method` beat `reference` on every view (same frames)? found: at least as many (more is
     impossible where both find all), false: at most as many (fewer is impossible at none), error: a
     common-subset RMS no higher on any axis (views without a common crossing are named in detail, not failed)."""
     theirs = {(r["distance_m"], r["angle_deg"]): r for r in rows if r["method"] == reference}
-    pairs = [(r, theirs.get((r["distance_m"], r["angle_deg"]))) for r in rows if r["method"] == method]
-    pairs = [(mine, other) for mine, other in pairs if other is not None]
+    candidates = [(r, theirs.get((r["distance_m"], r["angle_deg"]))) for r in rows if r["method"] == method]
+    pairs: list[tuple[dict[str, Any], dict[str, Any]]] = [(m, o) for m, o in candidates if o is not None]
     found = [
         f"{view_name(m)} ({_count(m['found'])} vs {_count(o['found'])})" for m, o in pairs if m["found"] < o["found"]
     ]
@@ -448,7 +457,7 @@ def beats_checks(rows: list[dict], method: str = "robust", reference: str = REFE
     ]
 
 
-def verdict(rows: list[dict], method: str = "robust", reference: str = REFERENCE) -> str:
+def verdict(rows: list[dict[str, Any]], method: str = "robust", reference: str = REFERENCE) -> str:
     """The verdict block: the issue's targets for `method`, then whether it beats `reference` per view."""
     mine = [r for r in rows if r["method"] == method]
     seeds = max((int(r.get("seeds", 1)) for r in mine), default=1)
@@ -465,7 +474,7 @@ def _check_line(check: Check) -> str:
     return text + (f"; failing: {', '.join(check.failing)}" if check.failing else "")
 
 
-def plot(rows: list[dict], path: Path) -> None:
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
     """Like Fig. 10: sigma_X, sigma_Y, sigma_Z and found/visible against distance, one curve per angle,
     one row per method (paper, robust, robust without the stray light calibration). Drawn with OpenCV."""
     import cv2
@@ -481,7 +490,9 @@ def plot(rows: list[dict], path: Path) -> None:
     colours = [
         tuple(
             int(c)
-            for c in cv2.applyColorMap(np.uint8([[int(255 * i / max(len(angles) - 1, 1))]]), cv2.COLORMAP_VIRIDIS)[0, 0]
+            for c in cv2.applyColorMap(
+                np.array([[int(255 * i / max(len(angles) - 1, 1))]], np.uint8), cv2.COLORMAP_VIRIDIS
+            )[0, 0]
         )
         for i in range(len(angles))
     ]

@@ -126,7 +126,7 @@ def cached(cache: Path | None, name: str, make: Any) -> Any:
     return value
 
 
-def measure(draw: Draw, camera: Any, log: Any = print, cache: Path | None = None) -> dict[str, float]:
+def measure(draw: Draw, camera: Any, log: Any = print, cache: Path | None = None) -> dict[str, Any]:
     """The draw's lens as cellctl optics measures it from the rendered checkerboard set."""
     from cellctl.calibration.optics import measure_optics
     from drivers.sim.render import render_capture
@@ -167,7 +167,8 @@ def evaluate(view: View, cameras: dict[str, Any]) -> list[dict[str, Any]]:
     from cellctl.perception import extract_grid_points
     from cellctl.perception.scoring import common_crossings, rms_mm, score
 
-    rows, scores = [], {}
+    rows: list[dict[str, Any]] = []
+    scores: dict[str, Any] = {}
     for method in METHODS:
         camera = cameras[method]
         started = time.perf_counter()
@@ -205,8 +206,12 @@ def evaluate(view: View, cameras: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def run(
-    draws: list[Draw], distances=DISTANCES_M, angles=ANGLES_DEG, log: Any = print, cache: Path | None = None
-) -> tuple[list[dict], list[dict]]:
+    draws: list[Draw],
+    distances: tuple[float, ...] = DISTANCES_M,
+    angles: tuple[float, ...] = ANGLES_DEG,
+    log: Any = print,
+    cache: Path | None = None,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Every draw: its measured optics (one record each) and every view's three rows (renders kept in
     cache when given, for development: the published tables are run without)."""
     from drivers.sim.optics import helios_camera_model
@@ -253,26 +258,28 @@ def _fmt(values: Any, digits: int = 1) -> str:
     return " / ".join(f"{v:.{digits}f}" if np.isfinite(v) else "-" for v in np.asarray(values, float))
 
 
-def _share(rows: list[dict], part: str, whole: str) -> float:
-    return sum(r[part] for r in rows) / max(sum(r[whole] for r in rows), 1)
+def _share(rows: list[dict[str, Any]], part: str, whole: str) -> float:
+    return float(sum(r[part] for r in rows) / max(sum(r[whole] for r in rows), 1))
 
 
-def _label(row: dict) -> str:
+def _label(row: dict[str, Any]) -> str:
     return f"{row['distance_m']:.1f} m {row['angle_deg']:.0f} deg"
 
 
-def checks(rows: list[dict], method: str) -> list[tuple[str, bool, list[str]]]:
+def checks(rows: list[dict[str, Any]], method: str) -> list[tuple[str, bool, list[str]]]:
     """The issue's targets for one method on one draw's rows: (target, met, failing views)."""
     mine = [r for r in rows if r["method"] == method]
     near = [r for r in mine if r["distance_m"] <= NEAR_M + 1e-9]
     far = [r for r in mine if r["distance_m"] >= FAR_FROM_M - 1e-9]
     out = []
 
-    def check(name: str, subset: list[dict], fails: Any, show: Any) -> None:
+    def check(name: str, subset: list[dict[str, Any]], fails: Any, show: Any) -> None:
         failing = [f"{_label(r)} ({show(r)})" for r in subset if fails(r)]
         out.append((name, bool(subset) and not failing, failing))
 
-    axes_ok = lambda values, limit: bool(np.all(np.abs(np.asarray(values, float)) <= limit + 1e-12))  # noqa: E731
+    def axes_ok(values: Any, limit: float) -> bool:
+        return bool(np.all(np.abs(np.asarray(values, float)) <= limit + 1e-12))
+
     check(
         f"|mean| <= {BIAS_TARGET_MM} mm per axis up to {NEAR_M:g} m",
         near,
@@ -329,7 +336,7 @@ def checks(rows: list[dict], method: str) -> list[tuple[str, bool, list[str]]]:
 FAILURE_CODES = ("b", "r", "f", "x", "f", "x", "r", "p")  # checks()' targets, in order: one letter each
 
 
-def failure_table(rows: list[dict], method: str) -> str:
+def failure_table(rows: list[dict[str, Any]], method: str) -> str:
     """Per view (rows) and draw (columns), the issue's targets the view misses: b |mean| > 0.5 mm,
     r RMS over its limit, f too few found, x too many false, p not better than the paper's
     on the crossings both find; "ok" where it meets them all."""
@@ -350,7 +357,7 @@ def failure_table(rows: list[dict], method: str) -> str:
     return "\n".join(lines)
 
 
-def pooled_table(rows: list[dict]) -> str:
+def pooled_table(rows: list[dict[str, Any]]) -> str:
     """Per method and distance, over all draws and angles: shares found and false, bias and RMS per axis
     (errors pooled), and the worst view's |bias| and RMS."""
     lines = [
@@ -374,7 +381,7 @@ def pooled_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def view_table(rows: list[dict]) -> str:
+def view_table(rows: list[dict[str, Any]]) -> str:
     lines = [
         "| draw | distance m | angle deg | backdrop m | method | found / visible | false | bias X / Y / Z mm "
         "| RMS X / Y / Z mm | common | common RMS X / Y / Z mm (paper's) | ms |",
@@ -394,7 +401,7 @@ def view_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def report(records: list[dict], rows: list[dict], seed: int) -> str:
+def report(records: list[dict[str, Any]], rows: list[dict[str, Any]], seed: int) -> str:
     out = [
         "# Grid point accuracy for drawn lenses: measured optics against defaults (issue 17)",
         "",
@@ -448,7 +455,7 @@ def report(records: list[dict], rows: list[dict], seed: int) -> str:
     return "\n".join(out)
 
 
-def plot(rows: list[dict], path: Path) -> None:
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
     """Every view of every draw: mean Z error, RMS Z and found share against distance, one colour per
     method (the target band shaded). Drawn with OpenCV."""
     import cv2
