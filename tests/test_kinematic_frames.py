@@ -48,3 +48,25 @@ def test_the_demo_scores_the_grid_points_in_the_world_and_in_the_controllers_bas
     assert figures["rmse_mm"] > 0.4
     assert figures["rmse_controller_frame_mm"] < 1e-9
     assert "rmse_controller_frame_mm" not in score(tmp_path, record, scene, 0.0)
+
+
+@pytest.mark.parametrize("seed", ["-1", str(2**32)])
+def test_a_demo_seed_out_of_range_is_one_line_before_anything_starts(seed, tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    result = subprocess.run(
+        [sys.executable, "-m", "cellctl.cli", "demo", "--out", str(tmp_path / "out"), "--seed", seed],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])},
+    )
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert (
+        result.stderr.strip().splitlines()[-1]
+        == f"cellctl demo: --seed must be between 0 and 4294967295 (sim.seed), got {seed}"
+    )
+    assert not (tmp_path / "out").exists()

@@ -213,21 +213,26 @@ def install_calibration(source: Path, store_dir: Path) -> None:
         atomic_write_bytes(store_dir / path.name, path.read_bytes())
 
 
-def run_demo(out: Path, recipe: int = 1, timeout_s: float = 1200.0, frames_averaged: int = 4) -> dict[str, Any]:
+def run_demo(
+    out: Path, recipe: int = 1, timeout_s: float = 1200.0, frames_averaged: int = 4, seed: int | None = None
+) -> dict[str, Any]:
     """Calibrate (recipe 3) an uncalibrated cell, then the recipe asked for (1: scan and plan, then
-    spray, recipe 2, the path it planned); DIR/summary.json scores the sessions against the truth."""
+    spray, recipe 2, the path it planned); DIR/summary.json scores the sessions against the truth.
+    seed: the simulated cell's sim.seed (its arm's kinematic error, the robot's and the cameras' noise)."""
     from cellctl.formats import write_json
 
     started = time.perf_counter()
     out = Path(out).resolve()
     _say("uncalibrated cell: the A1 checkerboard on the stand; starting the twins and the daemon")
-    with running_cell(out, frames_averaged, scene="checkerboard") as running:
+    overrides = () if seed is None else (f"sim.seed={seed}",)
+    with running_cell(out, frames_averaged, overrides, scene="checkerboard") as running:
         calibration_folder, _ = running.run_recipe(3, timeout_s)
         calibration = _calibration_error(running)
     _say("the mesh on the stand; starting the twins and the daemon again")
-    with running_cell(out, frames_averaged) as running:
+    with running_cell(out, frames_averaged, overrides) as running:
         folder, record = running.run_recipe(recipe, timeout_s)
         arm = running.cell.robot_twin.controller.kinematic_error  # the arm twin's truth: scoring only
+        sim_seed = int(running.config.sim.seed)
         spray_record: dict[str, Any] = {}
         spray_folder = folder
         asbuilt: dict[str, Any] = {}
@@ -240,6 +245,7 @@ def run_demo(out: Path, recipe: int = 1, timeout_s: float = 1200.0, frames_avera
     summary = score(folder, record, scene, started, arm)
     summary.update(calibration)
     summary["calibration_session"] = str(calibration_folder)
+    summary["sim_seed"] = sim_seed
     if spray_record:
         sprayed = spray_record["results"]
         for key in SPRAY_KEYS:

@@ -21,6 +21,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--recipe", type=int, default=1, help="recipe run after calibrating (default 1; then 2 sprays its path)"
     )
     parser.add_argument("--frames", type=int, default=4, help="frames accumulated per capture (default 4)")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="the simulated cell's seed (sim.seed: the arm's error, the noise; default 1)",
+    )
     parser.set_defaults(handler=run)
 
 
@@ -33,13 +39,15 @@ def run(args: argparse.Namespace) -> int:
 
     if not 1 <= args.frames <= 256:
         raise CellctlError(f"--frames must be between 1 and 256 (frames accumulated per capture), got {args.frames}")
+    if args.seed is not None and not 0 <= args.seed < 2**32:
+        raise CellctlError(f"--seed must be between 0 and {2**32 - 1} (sim.seed), got {args.seed}")
     recipes = load_recipes()
     if args.recipe not in recipes:  # before any twin starts
         have = ", ".join(f"{number} ({recipe.name})" for number, recipe in sorted(recipes.items()))
         raise CellctlError(f"--recipe {args.recipe} names no recipe (have {have})")
     if not getattr(args, "verbose", False):
         logging.getLogger().setLevel(logging.WARNING)  # the progress lines, not every module's INFO
-    summary = run_demo(args.out, recipe=args.recipe, frames_averaged=args.frames)
+    summary = run_demo(args.out, recipe=args.recipe, frames_averaged=args.frames, seed=args.seed)
     print_summary(summary)
     print(Path(args.out) / "summary.json")
     sys.stdout.flush()
