@@ -13,6 +13,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from cellctl.perception.common import nearest, percentile
 from cellctl.perception.lens import (
@@ -176,21 +177,20 @@ def test_the_reduced_halo_read_at_pixels_is_the_enlarged_one() -> None:
         assert np.abs(read - full).max() > 0 or sigma < 8  # not the same code: float64 against float32
 
 
-def test_unmixed_depth_on_the_eligible_pixels_is_the_whole_discs() -> None:
+def test_unmixed_depth_on_the_eligible_pixels_is_the_whole_discs(monkeypatch: pytest.MonkeyPatch) -> None:
     # the width passes after the first on the pixels it left eligible (depth._eligible) give the
-    # figures of the passes over the whole disc, up to rounding (the same pixels are chosen)
+    # figures of the passes over the whole disc, up to rounding (the same pixels are chosen); the
+    # reference is the whole disc itself (_eligible's None), so a prune that drops a pixel a later
+    # pass would choose (PRUNE_SHARE = -0.05: 0.4 mm) fails here
     from cellctl.formats import read_capture
     from cellctl.perception import depth, extract_grid_points
 
     capture = read_capture(Path(__file__).parent / "data" / "capture_planar")
     camera = dataclasses.replace(capture.camera, psf_sigma_px=0.6, stray_share=0.02, halo_sigma_px=30.0)
     pruned = extract_grid_points(capture.depth_m, camera, 0.05, "robust", 0.004, capture.intensity)
-    prune_beta = depth.PRUNE_BETA
-    try:
-        depth.PRUNE_BETA = np.inf  # every measured pixel eligible: the whole disc
+    with monkeypatch.context() as patch:
+        patch.setattr(depth, "_eligible", lambda *args: None)  # every pixel of the disc: no pruning
         whole = extract_grid_points(capture.depth_m, camera, 0.05, "robust", 0.004, capture.intensity)
-    finally:
-        depth.PRUNE_BETA = prune_beta
     assert len(whole.points_m) >= 100 and whole.sigma_m is not None and pruned.sigma_m is not None
     assert whole.points_m.shape == pruned.points_m.shape
     assert np.abs(pruned.points_m - whole.points_m).max() < 1e-12
