@@ -1,17 +1,9 @@
-"""Helpers the tests of live servers and processes share: a free TCP port, waiting for a condition."""
+"""Waiting for a condition, as the tests of live servers and processes do (a free port: bench.processes)."""
 
 from __future__ import annotations
 
-import socket
 import time
 from collections.abc import Callable
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port nothing listens on at host just now (the OS's pick for a bind to port 0)."""
-    with socket.socket() as probe:
-        probe.bind((host, 0))
-        return int(probe.getsockname()[1])
 
 
 def wait_until(condition: Callable[[], object], timeout_s: float = 5.0, what: str = "condition") -> None:

@@ -15,8 +15,9 @@ import time
 from pathlib import Path
 
 import pytest
-from harness import free_port, wait_until
+from harness import wait_until
 
+from bench.processes import free_port
 from cellctl.cell.daemon import Alarm
 from cellctl.cell.demo import install_calibration, running_cell
 from cellctl.cell.packml import Command, State

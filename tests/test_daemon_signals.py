@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 
 import pytest
-from harness import free_port
 
+from bench.processes import free_port
 from cellctl.cell.packml import State
 from cellctl.config import PROJECT_DIR
 

@@ -6,8 +6,8 @@ import subprocess
 from collections import defaultdict
 
 import numpy as np
-from harness import free_port
 
+from bench.processes import free_port
 from cellctl.cell.rerun_log import Recorder
 from cellctl.config import PROJECT_DIR
 from cellctl.formats import CameraModel

@@ -6,8 +6,8 @@ import socket
 import urllib.request
 
 import pytest
-from harness import free_port
 
+from bench.processes import free_port
 from cellctl.cell import rerun_log
 from cellctl.cell.rerun_log import Recorder
 from cellctl.version import build_info

@@ -14,8 +14,9 @@ import time
 
 import numpy as np
 import pytest
-from harness import free_port, wait_until
+from harness import wait_until
 
+from bench.processes import free_port
 from cellctl import kinematics
 from cellctl.errors import RobotError
 from cellctl.geometry import invert_transform, make_transform, rotvec_to_matrix, transform_difference

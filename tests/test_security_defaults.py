@@ -7,7 +7,6 @@ import ipaddress
 import re
 
 import pytest
-from harness import free_port
 
 from cellctl.config import DEFAULT_CONFIG, PROJECT_DIR, load_config
 
@@ -89,7 +88,7 @@ def test_the_examples_allow_list_holds_on_the_wire():
 
     example = load_config(EXAMPLE).plc
     for clients, admitted in ((example.allowed_clients, False), ((*example.allowed_clients, "127.0.0.0/8"), True)):
-        config = replace(example, host="127.0.0.1", port=free_port(), allowed_clients=clients)
+        config = replace(example, host="127.0.0.1", port=0, allowed_clients=clients)  # the server picks a port
         with plc_server_from_config(config) as plc:
             plc.publish({registers.STATE: 4})
             client = ModbusTcpClient("127.0.0.1", port=plc.address[1], timeout=1, retries=0)
