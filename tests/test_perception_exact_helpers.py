@@ -2,7 +2,8 @@
 percentile (np.percentile), nearest (a full sort of the distances), _enlarge (cv2.INTER_NEAREST),
 edge_spread_fast (bilinear interpolation of edge_table read directly), bar_profile's table built row by row
 (the whole at once), corrected_depth (its masked formula), the 2 x 2 pools (the blocks' extremes),
-nanmedian_rows (np.nanmedian), cross_rows (np.cross); and to rounding: the halo read from its reduced image
+nanmedian_rows (np.nanmedian), cross_rows (np.cross), halo (as committed) and halo_reduced's planes (what halo
+enlarges); and to rounding: the halo read from its reduced image
 (the enlarged one), unmixed_depth's later passes on the eligible pixels (on the whole disc)."""
 
 from __future__ import annotations
@@ -174,7 +175,45 @@ def test_the_reduced_halo_read_at_pixels_is_the_enlarged_one() -> None:
         planes = (np.ascontiguousarray(image.real), np.ascontiguousarray(image.imag))
         read = halo_reduced(planes, sigma).at(cols, rows).reshape(shape)
         assert np.abs(read - full).max() <= 2e-6 * np.abs(full).max(), (shape, sigma)
-        assert np.abs(read - full).max() > 0 or sigma < 8  # not the same code: float64 against float32
+
+
+def _halo_as_committed(image: np.ndarray, sigma: float) -> np.ndarray:
+    """lens.halo as session 6 committed it (before its reduction became one helper with halo_reduced):
+    zero padding to a multiple of the factor, block means, the reduced Gaussian, enlarged linearly."""
+    height, width = image.shape
+    factor = max(1, int(sigma // 4))
+    rows, cols = -(-height // factor) * factor, -(-width // factor) * factor
+    sigma_small = np.sqrt(max(sigma**2 - (factor**2 - 1) / 12.0, 0.25)) / factor
+    parts = []
+    for part in (np.ascontiguousarray(image.real, np.float32), np.ascontiguousarray(image.imag, np.float32)):
+        padded = np.zeros((rows, cols), np.float32)
+        padded[:height, :width] = part
+        small = cv2.resize(padded, (cols // factor, rows // factor), interpolation=cv2.INTER_AREA)
+        small = cv2.GaussianBlur(small, (0, 0), sigma_small, borderType=cv2.BORDER_CONSTANT)
+        parts.append(cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR)[:height, :width])
+    return parts[0] + 1j * parts[1]
+
+
+def test_halo_is_the_committed_one_and_halo_reduced_its_reduction() -> None:
+    # the optics measurement's halo() to the bit (interleaved complex64, strided views, complex128,
+    # padded sizes, factor 1, a point source), and halo_reduced's planes are what halo() enlarges
+    rng = np.random.default_rng(12)
+    for shape, sigma in (((480, 640), 40.0), ((97, 131), 25.0), ((40, 50), 9.0), ((33, 7), 3.0)):
+        base = rng.random(shape) * np.exp(2j * np.pi * rng.random(shape))
+        strided = np.pad(base.astype(np.complex64), 1)[1:-1, 1:-1]
+        for image in (base.astype(np.complex64), base, strided):
+            full = halo(image, sigma)
+            assert full.dtype == np.complex64 and np.array_equal(full, _halo_as_committed(image, sigma)), shape
+        planes = (np.ascontiguousarray(base.real, np.float32), np.ascontiguousarray(base.imag, np.float32))
+        reduced = halo_reduced(planes, sigma)
+        size = (reduced.planes[0].shape[1] * reduced.factor, reduced.planes[0].shape[0] * reduced.factor)
+        enlarged = [cv2.resize(p, size, interpolation=cv2.INTER_LINEAR)[: shape[0], : shape[1]] for p in reduced.planes]
+        assert np.array_equal(enlarged[0] + 1j * enlarged[1], halo(base.astype(np.complex64), sigma))
+    point = np.zeros((60, 80), np.complex64)
+    point[30, 40] = 1.0
+    spread = halo(point, 12.0)
+    assert np.array_equal(spread, _halo_as_committed(point, 12.0))
+    assert abs(float(spread.real.sum()) - 1.0) < 0.02 and float(np.abs(spread.imag).max()) == 0.0
 
 
 def test_unmixed_depth_on_the_eligible_pixels_is_the_whole_discs(monkeypatch: pytest.MonkeyPatch) -> None:

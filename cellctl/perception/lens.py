@@ -160,20 +160,13 @@ def halo(image: NDArray[np.complexfloating[Any, Any]], sigma_px: float) -> NDArr
     sigma^2, enlarged back with pixel centres aligned): within 0.5 % of the full-resolution blur and
     a fraction of its cost. (halo_reduced: the same before the enlargement.)"""
     height, width = image.shape
-    factor, rows, cols, sigma_small = _reduction(height, width, sigma_px)
     if image.dtype == np.complex64 and image.flags.c_contiguous:  # interleaved pairs: split at once
-        planes = cv2.split(image.view(np.float32).reshape(height, width, 2))
+        real, imag = cast("list[NDArray[np.float32]]", cv2.split(image.view(np.float32).reshape(height, width, 2)))
     else:
-        planes = [np.ascontiguousarray(image.real, np.float32), np.ascontiguousarray(image.imag, np.float32)]
-    parts = []
-    for part in planes:
-        if (rows, cols) != (height, width):
-            padded = np.zeros((rows, cols), np.float32)
-            padded[:height, :width] = part
-            part = padded
-        small = cv2.resize(part, (cols // factor, rows // factor), interpolation=cv2.INTER_AREA)  # block means
-        small = cv2.GaussianBlur(small, (0, 0), sigma_small, borderType=cv2.BORDER_CONSTANT)
-        parts.append(cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR)[:height, :width])
+        real, imag = np.ascontiguousarray(image.real, np.float32), np.ascontiguousarray(image.imag, np.float32)
+    small, factor = _blurred_means((real, imag), sigma_px)
+    rows, cols = small[0].shape[0] * factor, small[0].shape[1] * factor
+    parts = [cv2.resize(part, (cols, rows), interpolation=cv2.INTER_LINEAR)[:height, :width] for part in small]
     # (real, imag) pairs of float32 are a complex64 image: cv2.merge interleaves them at once
     return cv2.merge(parts).view(np.complex64)[..., 0]
 
@@ -239,6 +232,17 @@ def halo_reduced(planes: tuple[NDArray[np.float32], NDArray[np.float32]], sigma_
     as its real and imaginary parts, two float32 planes (depth.frame_phasor_parts: no interleaved
     complex image to make and split again)."""
     height, width = planes[0].shape
+    small, factor = _blurred_means(planes, sigma_px)
+    return HaloImage.of(small, factor, (height, width))
+
+
+def _blurred_means(
+    planes: tuple[NDArray[np.float32], NDArray[np.float32]], sigma_px: float
+) -> tuple[tuple[NDArray[np.float32], NDArray[np.float32]], int]:
+    """halo()'s reduction of two float32 planes (height, width): each padded with zeros to a multiple of
+    the factor f (_reduction), its f x f block means (cv2.INTER_AREA) blurred by the reduced Gaussian
+    (no light from beyond the edges); with f. The one place halo and halo_reduced do it: they agree to the bit."""
+    height, width = planes[0].shape
     factor, rows, cols, sigma_small = _reduction(height, width, sigma_px)
     parts = []
     for part in planes:
@@ -250,7 +254,7 @@ def halo_reduced(planes: tuple[NDArray[np.float32], NDArray[np.float32]], sigma_
         parts.append(
             cast("NDArray[np.float32]", cv2.GaussianBlur(small, (0, 0), sigma_small, borderType=cv2.BORDER_CONSTANT))
         )
-    return HaloImage.of((parts[0], parts[1]), factor, (height, width))
+    return (parts[0], parts[1]), factor
 
 
 @dataclass(frozen=True)
