@@ -33,7 +33,7 @@ import numpy as np
 
 from cellctl.errors import ConfigError
 from cellctl.formats import CELL_EXTENT_M, read_pose_set
-from cellctl.geometry import make_transform, quat_to_matrix
+from cellctl.geometry import make_transform, quat_to_matrix, quaternion_norm_error
 
 PROJECT_DIR = Path(__file__).resolve().parent.parent
 # config/ and sequences/ ship inside the package (cellctl/shipped links to them in a checkout)
@@ -122,8 +122,8 @@ TcpSpeed = Annotated[float, Range(0.0, 7000.0, "mm/s", open_low=True)]  # RAPID'
 
 
 def _check_unit_quaternion(quat_wxyz: tuple[float, float, float, float]) -> None:
-    norm = math.sqrt(sum(q * q for q in quat_wxyz))
-    if abs(norm - 1.0) > 1e-3:
+    norm = quaternion_norm_error(quat_wxyz)
+    if norm is not None:
         raise ValueError(f"quat_wxyz must be a unit quaternion, has norm {norm:.4f}")
 
 

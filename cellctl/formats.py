@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellctl.errors import FormatError
-from cellctl.geometry import pose_from_robtarget, robtarget_from_pose
+from cellctl.geometry import pose_from_robtarget, quaternion_norm_error, robtarget_from_pose
 
 MOUNTS = ("eye_in_hand", "eye_to_hand")
 # What a real cell can have: nothing it measures lies farther than this along an axis of the robot base
@@ -434,8 +434,8 @@ def read_tcp(data: Any, source: Path, where: str = "tcp") -> NDArray[np.float64]
             f"robot base along each axis), got {pos_mm}"
         )
     quat = _vector(data, "quat_wxyz", source, 4, where)
-    norm = float(np.linalg.norm(quat))
-    if abs(norm - 1.0) > 1e-3:
+    norm = quaternion_norm_error(quat)
+    if norm is not None:
         raise FormatError(f"{source}: field '{where}.quat_wxyz' must be a unit quaternion, has norm {norm:.6f}")
     return pose_from_robtarget(pos_mm, quat)
 

@@ -50,6 +50,13 @@ def quat_normalize(quat_wxyz: ArrayLike) -> Array:
     return -quat if quat[0] < 0 else quat
 
 
+def quaternion_norm_error(quat_wxyz: ArrayLike, tolerance: float = 1e-3) -> float | None:
+    """The quaternion's norm when it is farther than tolerance from 1 (not a unit quaternion), else None;
+    the callers word the refusal (file and field, command, RAPID line)."""
+    norm = float(np.linalg.norm(np.asarray(quat_wxyz, np.float64)))
+    return norm if not abs(norm - 1.0) <= tolerance else None
+
+
 def quat_to_matrix(quat_wxyz: ArrayLike) -> Array:
     """3x3 rotation matrix of a (not necessarily unit) quaternion (w, x, y, z)."""
     w, x, y, z = quat_normalize(quat_wxyz)

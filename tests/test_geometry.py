@@ -121,3 +121,14 @@ def test_transform_difference():
     distance, angle = transform_difference(a, b)
     assert distance == pytest.approx(0.005)
     assert angle == pytest.approx(0.01, abs=1e-12)
+
+
+def test_quaternion_norm_error_is_the_norm_only_when_it_is_off_one() -> None:
+    from cellctl.geometry import quaternion_norm_error
+
+    assert quaternion_norm_error([1.0, 0.0, 0.0, 0.0]) is None
+    assert quaternion_norm_error([0.5, 0.5, 0.5, 0.5005]) is None  # norm 1.00025, within 1e-3
+    assert quaternion_norm_error([0.5, 0.5, 0.5, 0.5005], tolerance=1e-4) == pytest.approx(1.00025, abs=1e-6)
+    assert quaternion_norm_error([2.0, 0.0, 0.0, 0.0]) == 2.0
+    norm = quaternion_norm_error([float("nan"), 0.0, 0.0, 0.0])
+    assert norm is not None and norm != norm  # NaN is no unit quaternion

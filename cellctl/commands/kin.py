@@ -25,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
 
     from cellctl import kinematics
     from cellctl.errors import CellctlError
-    from cellctl.geometry import pose_from_robtarget, robtarget_from_pose
+    from cellctl.geometry import pose_from_robtarget, quaternion_norm_error, robtarget_from_pose
 
     given = args.joints_deg if args.kin_command == "fk" else args.pose + (args.near or [])
     if not np.all(np.isfinite(given)):
@@ -42,8 +42,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(out))
         return 0
     x, y, z, *quat = args.pose
-    norm = float(np.linalg.norm(quat))
-    if abs(norm - 1.0) > 1e-3:
+    norm = quaternion_norm_error(quat)
+    if norm is not None:
         raise CellctlError(f"kin ik: the quaternion QW QX QY QZ must be a unit quaternion, has norm {norm:.6f}")
     pose = pose_from_robtarget([x, y, z], quat)
     solutions = kinematics.ik(pose)

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from cellctl.geometry import pose_from_robtarget
+from cellctl.geometry import pose_from_robtarget, quaternion_norm_error
 from drivers.robot.path_motion import ZONEDATA
 
 Array = NDArray[np.float64]
@@ -810,7 +810,7 @@ class _Machine:
         value = self._typed(expr, "robtarget")
         trans, rot, conf = value[0], value[1], value[2]  # type: ignore[index]
         quat = np.asarray(rot, float)
-        if abs(float(np.linalg.norm(quat)) - 1.0) > 1e-4:
+        if quaternion_norm_error(quat, 1e-4) is not None:
             raise self.fail(f"{expr[1]}: orientation {quat.tolist()} is not a unit quaternion")  # type: ignore[index]
         pose = pose_from_robtarget(np.asarray(trans, float), quat / np.linalg.norm(quat))
         return Target(pose, tuple(int(c) for c in conf))  # type: ignore[arg-type, union-attr]
