@@ -6,7 +6,8 @@ phasor the light the measured lens (cellctl.perception.lens) brought there from 
 the stray-light halo; local_background: the background seen through the mesh's holes (a backdrop
 too dim for a depth still lends its light, its phase from a plane through the holes that show one);
 on_background: crossings that do not stand in front of that background (dropped). Phases use the
-camera's unambiguous range (CameraModel.range_m: camera.json's, 6 m when absent).
+mixing wavelength (mixing_range_m: c / 2 modulation_hz; the unambiguous range CameraModel.range_m
+without one); the folding checks use the unambiguous range.
 """
 
 from __future__ import annotations
@@ -766,10 +767,21 @@ def halo_free_depth(
         return depth_m
     phasor = frame_phasors(depth_m, amplitude, camera)
     sigma = float(camera.halo_sigma_px or DEFAULT_HALO_SIGMA_PX)
-    corrected = depth_m + halo_shift_m(
-        phasor, halo(phasor, sigma), share, mixing_range_m(camera)
-    ) / inverse_cosine_image(camera)
+    corrected = _shifted_by_halo(depth_m, phasor, halo(phasor, sigma), share, inverse_cosine_image(camera), camera)
     return np.where(np.isfinite(depth_m), corrected, np.nan).astype(np.float32)
+
+
+def _shifted_by_halo(
+    z_m: NDArray[Any],
+    phasor: NDArray[np.complexfloating[Any, Any]],
+    halo_at: NDArray[np.complexfloating[Any, Any]],
+    share: float,
+    inv_cos: NDArray[Any],
+    camera: CameraModel,
+) -> NDArray[Any]:
+    """Depths z with the halo's shift (halo_shift_m at the mixing wavelength, along the ray) taken off:
+    the one step halo_free_depth (the whole image) and _halo_free_depth (a crossing's pixels) share."""
+    return cast(NDArray[Any], z_m + halo_shift_m(phasor, halo_at, share, mixing_range_m(camera)) / inv_cos)
 
 
 def _halo_free_depth(
@@ -785,8 +797,8 @@ def _halo_free_depth(
     share, image = around.lens.stray_share, around.halo_image
     if share <= 0 or image is None:
         return cast(NDArray[np.float64], np.asarray(z_m, np.float64))
-    shift = halo_shift_m(phasor, halo_values(image, cols_c, rows_c), share, mixing_range_m(around.camera))
-    return cast(NDArray[np.float64], np.where(np.abs(phasor) > 0, z_m + shift / inv_cos, z_m))
+    shifted = _shifted_by_halo(z_m, phasor, halo_values(image, cols_c, rows_c), share, inv_cos, around.camera)
+    return cast(NDArray[np.float64], np.where(np.abs(phasor) > 0, shifted, z_m))
 
 
 def core_depth(
