@@ -278,3 +278,34 @@ def test_refine_crossings_rows_are_fitted_apart() -> None:
         unchecked.directions, bounded.directions
     )
     assert np.array_equal(unchecked.widths_px, bounded.widths_px, equal_nan=True)
+
+
+def test_bar_line_depth_of_some_crossings_is_theirs_of_all() -> None:
+    # front_depth reads the bars' own depth on LINE_CROSSINGS of the crossings, handing bar_line_depth
+    # their rows of the surroundings: each crossing's figures are those of the call on all of them
+    from cellctl.formats import read_capture
+    from cellctl.perception.depth import Surroundings, bar_line_depth, frame_phasor_parts
+    from cellctl.perception.lens import Lens
+
+    capture = read_capture(Path(__file__).parent / "data" / "capture_planar")
+    camera, depth_m = capture.camera, capture.depth_m
+    amplitude = np.asarray(capture.intensity, np.float32)
+    amplitude = amplitude.mean(axis=2, dtype=np.float32) if amplitude.ndim == 3 else amplitude
+    rng = np.random.default_rng(13)
+    n = 90
+    centres = np.column_stack([rng.uniform(20, camera.width - 20, n), rng.uniform(20, camera.height - 20, n)])
+    angle = rng.uniform(0, np.pi, n)
+    direction = np.column_stack([np.cos(angle), np.sin(angle)])
+    t = np.linspace(-12.0, 12.0, 21)[None, :] * rng.uniform(0.8, 1.2, (n, 1))
+    bar_px = rng.uniform(2.0, 4.0, n)
+    phasor = 0.3 * np.exp(2j * np.pi * rng.random(n))
+    lens = Lens(0.6, 0.02, 30.0)
+    halo_image = halo_reduced(frame_phasor_parts(depth_m, amplitude, camera), lens.halo_sigma_px)
+    ray_m = rng.uniform(1.0, 2.0, n)
+    around = Surroundings(camera, ray_m, phasor, lens, halo_image, 0.004)
+    z_all, a_all = bar_line_depth(depth_m, amplitude, centres, direction, t, bar_px, around)
+    assert np.isfinite(z_all).sum() > 100  # the crossings land on the mesh's bars often enough
+    some = np.array([0, 7, 8, 41, 89])
+    subset = dataclasses.replace(around, ray_m=ray_m[some], phasor=phasor[some])
+    z_some, a_some = bar_line_depth(depth_m, amplitude, centres[some], direction[some], t[some], bar_px[some], subset)
+    assert np.array_equal(z_some, z_all[some], equal_nan=True) and np.array_equal(a_some, a_all[some], equal_nan=True)

@@ -12,6 +12,7 @@ without one); the folding checks use the unambiguous range.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from dataclasses import dataclass
 from functools import lru_cache
@@ -68,7 +69,9 @@ def front_depth(
     along each bar (median of the slopes between samples symmetric about the crossing: robust to
     mixed pixels and dropouts) gives the mesh's depth gradient in the image, which core_depth needs.
     The front family is the one whose bars lie nearer at most crossings (a welded mesh has one front
-    layer), so one noisy crossing cannot flip it.
+    layer), so one noisy crossing cannot flip it. With an amplitude image and surroundings the bars'
+    own depth (bar_line_depth) decides, on at most LINE_CROSSINGS crossings evenly spread in index
+    order (spread over the image as far as the crossings come in grid order).
     """
     height, width = depth_m.shape
     n = len(centres)
@@ -98,10 +101,13 @@ def front_depth(
         # (on LINE_CROSSINGS of the crossings at most, evenly spread: both the vote and the layers are
         # medians over the frame)
         some = np.unique(np.linspace(0, n - 1, min(n, LINE_CROSSINGS)).round().astype(np.int64))
+        around = dataclasses.replace(
+            background,
+            ray_m=background.ray_m[some],
+            phasor=None if background.phasor is None else background.phasor[some],
+        )
         lines = [
-            bar_line_depth(
-                depth_m, amplitude, centres[some], directions[some, family], t[some], bar_px[some], background, some
-            )
+            bar_line_depth(depth_m, amplitude, centres[some], directions[some, family], t[some], bar_px[some], around)
             for family in range(2)
         ]
         depths = [z for z, _ in lines]
@@ -175,14 +181,13 @@ def bar_line_depth(
     t: NDArray[np.float64],
     bar_px: NDArray[np.float64],
     around: Surroundings,
-    some: NDArray[np.int64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """z of one bar's own surface at samples t (N, T) px along its centre line through each crossing
     (direction (N, 2)), the lens's mixing undone as in unmixed_depth but for one bar alone: the halo
     removed, then the background's share (1 - c) of the core-blurred pixel (c: the bar's coverage,
     stripe_coverage of the pixel's offset from the line) subtracted; and the bar's brightness there
-    (the unmixed phasor's magnitude). NaN where c < LINE_COVERAGE or nothing is measured. some: the
-    crossings' rows of around's (N,) arrays when centres are some of them (front_depth: LINE_CROSSINGS)."""
+    (the unmixed phasor's magnitude). NaN where c < LINE_COVERAGE or nothing is measured. around's (N,)
+    arrays are the crossings' centres'."""
     camera, lens = around.camera, around.lens
     height, width = depth_m.shape
     xy = centres[:, None, :] + t[:, :, None] * direction[:, None, :]
@@ -198,7 +203,6 @@ def bar_line_depth(
         _phasors(z, np.asarray(np.take(amplitude, at), np.float64), inv_cos, mixing_range_m(camera)), cols, rows, around
     )
     background = around.phasor if around.phasor is not None else np.zeros(len(centres), np.complex128)
-    background = background if some is None else background[some]
     base = np.round(centres).astype(int)
     background = without_halo(
         background[:, None], base[:, 0:1].clip(0, width - 1), base[:, 1:2].clip(0, height - 1), around
@@ -582,7 +586,9 @@ def unmixed_depth(
 # unmixed_depth's width passes run on the disc pixels the first one's coverages leave eligible: measured,
 # with a front share at least FRONT_SHARE - PRUNE_SHARE and a background share within BETA_SLACK + PRUNE_BETA
 # of the least (a pass's width moves by a few per cent, a pixel's shares by under 0.05: the same pixels are
-# chosen, so the same figures up to rounding)
+# chosen, so the same figures up to rounding). That exactness is measured, not proven: a pixel whose shares
+# moved by more than the margins over the passes would be chosen differently (test_perception_exact_helpers
+# compares with the whole disc; a padded row also carries non-eligible pixels, which the passes judge as before)
 PRUNE_BETA = 0.15
 PRUNE_SHARE = 0.1
 
