@@ -331,8 +331,9 @@ def test_the_stray_share_is_marginalised_over_the_widths_the_residual_cannot_tel
     from cellctl.calibration.optics import HALO_GRID_PX, StrayFit, stray_by_profile
 
     widths = np.array(HALO_GRID_PX)
+    true = float(widths[np.argmin(np.abs(np.log(widths / 20.0)))])  # the grid's width nearest 20 px
     # the share read at each width falls with the width; two captures agreeing at every width
-    shares = 0.02 * 20.0 / widths
+    shares = 0.02 * true / widths
     freedom = 10_000
 
     def tables(extra: np.ndarray) -> list[list[StrayFit]]:
@@ -342,9 +343,9 @@ def test_the_stray_share_is_marginalised_over_the_widths_the_residual_cannot_tel
             for _ in range(2)
         ]
 
-    # decisive: the residual grows fast away from 20 px -> that width and its share, a small sd
-    decisive = stray_by_profile(tables(50.0 * (np.log(widths) - np.log(20.0)) ** 2 * 100))
-    assert decisive.halo_sigma_px == pytest.approx(20.0, rel=0.01)
+    # decisive: the residual grows fast away from that width -> that width and its share, a small sd
+    decisive = stray_by_profile(tables(50.0 * (np.log(widths) - np.log(true)) ** 2 * 100))
+    assert decisive.halo_sigma_px == pytest.approx(true, rel=0.01)
     assert decisive.share == pytest.approx(0.02, abs=1e-4)
     assert decisive.share_sd < 0.003
     # flat: every width as likely -> the widths' shares' mean, its sd their spread (at least)
@@ -364,3 +365,18 @@ def test_optics_recover_a_small_stray_share_in_a_wide_halo() -> None:
     estimate = measure_optics(captures, CHECKERBOARD_A1)
     assert abs(estimate.stray_share - share) < 0.003
     assert abs(estimate.stray_share - share) < 3 * estimate.stray_share_sd
+
+
+@pytest.mark.slow
+def test_optics_recover_a_narrow_halo() -> None:
+    from cellctl.calibration.optics import corner_grid, stray_by_profile, stray_fits
+    from drivers.sim.scenes import CHECKERBOARD_A1
+
+    # 3 % in a 10 px halo: the light behind the board reaches the inner squares hardly at all; fitted
+    # inside the corners' hull only this read 5.0 +- 1.0 % in 8 px
+    share, halo = 0.03, 10.0
+    captures = _rendered_board_captures(0.64, share, halo, 5, [(0.5, 10.0), (1.5, -10.0)])
+    estimate = stray_by_profile([stray_fits(c, corner_grid(c.intensity, CHECKERBOARD_A1)) for c in captures])
+    assert abs(estimate.share - share) < 0.005
+    assert abs(estimate.share - share) < 2 * estimate.share_sd < 0.01
+    assert 8.5 < estimate.halo_sigma_px < 12.0

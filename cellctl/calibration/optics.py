@@ -8,15 +8,19 @@ The lens model is cellctl.perception.lens's: P = (1 - s) K * S + s H * S. Two me
    with CALIB_CB_LARGER a near view showing part of the board will do): its central 60 %, pixels
    within EDGE_REACH_PX, fitted by lo + (hi - lo) edge_spread(d - offset, sigma) + slope x along.
    A capture's value is the median over its edges; the estimate the median over captures.
-2. stray_share s and halo_sigma_px, the halo H, from the depth on the board. Inside the corners'
-   hull the true phasor has the board plane's phase phi, so Im(P e^{-i phi}) = s Im(Q e^{-i phi}) with
+2. stray_share s and halo_sigma_px, the halo H, from the depth on the board. On the board
+   the true phasor has the board plane's phase phi, so Im(P e^{-i phi}) = s Im(Q e^{-i phi}) with
    Q = H * P (the measured complex image's halo). Black squares, a seventh as bright as white ones,
    are pulled eight times further toward what lies behind the board: this separates s from the
    plane. For each halo width of HALO_GRID_PX: a weighted plane fit of the stray-corrected depth
    (1/z linear in the normalised image coordinates) alternated with a weighted linear solve of s and
    an affine plane update; the squares' edges (STRAY_EDGE_CLEAR_PX) are left out: there the core's
    model error fits as a narrow halo with a large share (with them in, the residual favoured the
-   narrowest widths, 2 % read for 0.8 %). stray_by_profile: the widths weighted by the residual's
+   narrowest widths, 2 % read for 0.8 %). The board is fitted up to its outline (board_region; the
+   corners' hull alone holds the inner squares, 1-2 squares from the light behind the board, which
+   a 10 px halo hardly reaches: its share read 40 % strong, its width 8 px), and each pixel's own
+   light is left out of its halo image (self_weight: its noise would correlate with the residual's
+   and read as a share, the more the narrower the halo). stray_by_profile: the widths weighted by the residual's
    profile likelihood (each capture's residual in units of its own best fit's variance, summed; a
    flat prior over the grid, about even in log width), the share at a width the captures'
    inverse-variance mean, the share and log width marginalised over the widths; the share's sd the
@@ -32,6 +36,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, cast
 
 import cv2
@@ -41,7 +46,7 @@ from scipy.optimize import least_squares
 from scipy.stats import t as student_t
 
 from cellctl.errors import CalibrationError
-from cellctl.formats import DISTANCE_ERROR_KEYS, Capture, TargetSpec
+from cellctl.formats import DISTANCE_ERROR_KEYS, CameraModel, Capture, TargetSpec
 from cellctl.perception.common import pixels_to_rays
 from cellctl.perception.depth import halo_shift_m, inverse_cosine_image, mixing_range_m
 from cellctl.perception.lens import edge_spread, halo
@@ -53,11 +58,16 @@ EDGE_CENTRAL = (0.2, 0.8)  # the part of an edge between its corners that is fit
 MAX_EDGES = 32  # edges fitted per capture (evenly chosen): more change the median by < 0.002 px
 MAX_EDGE_PIXELS = 160  # pixels of one edge fitted (evenly chosen)
 MIN_EDGE_CONTRAST = 0.3  # an edge whose two sides differ by less than this share of the brighter is none
-HALO_GRID_PX = (8.0, 11.0, 14.0, 17.0, 20.0, 24.0, 28.0, 33.0, 40.0, 48.0, 56.0)
+# 8-55 px, 12 % apart: a narrow halo's share changes by ~30 % per 20 % of width (at 8, 11, 14 ...
+# the nearest width's share was the error: 4.5 % read at 8 px for 3 % at 10)
+HALO_GRID_PX = tuple(round(8.0 * 1.12**k, 1) for k in range(18))
 PLANE_ITERATIONS = 4
 STRAY_EDGE_CLEAR_PX = 3  # stray_fits leaves board pixels this close to a square's edge out
 EDGE_GRADIENT_SHARE = 0.2  # ... an edge: amplitude gradient above this share of the board's 99th percentile
 HULL_MARGIN_PX = 3  # board pixels this far inside the corners' hull (clear of the board's outline)
+# stray_fits' board pixels beyond the corners' hull: within this of the board's plane (the board stands
+# further than this before what lies behind it), connected to the hull
+OUTLINE_BAND_M = 0.03
 PARTIAL_PATTERNS = ((7, 5), (6, 4), (5, 4), (4, 3))  # sub-grids tried when the whole board is not in view
 MIN_VALID_SHARE = 0.5  # a capture with valid depth on less of the board (inside the corners' hull) is left out
 MAX_SPACING_RATIO = 1.4  # ... kept where neighbouring spacings differ by less (evenly_spaced)
@@ -277,6 +287,76 @@ def board_mask(grid: NDArray[np.float64], shape: tuple[int, int]) -> NDArray[np.
     return cv2.erode(mask, np.ones((size, size), np.uint8)) > 0
 
 
+def normal_solve(normal: NDArray[np.float64], right: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The solution of normal equations N x = b, scaled to a unit diagonal first (least squares on
+    the few columns: singular ones give the minimum-norm solution)."""
+    scale = np.sqrt(np.maximum(np.diag(normal), 1e-300))
+    solution = np.linalg.lstsq(normal / np.outer(scale, scale), right / scale, rcond=None)[0]
+    return cast(NDArray[np.float64], solution / scale)
+
+
+def least_squares_solve(design: NDArray[np.float64], target: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The least-squares solution of a design of a few columns and tens of thousands of rows by its
+    normal equations (an SVD of the whole design took most of stray_fits' time)."""
+    return normal_solve(design.T @ design, design.T @ target)
+
+
+def outer_grid(grid: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The grid one square further out each way (its rows and columns extended linearly): the outer
+    squares' corners, on the board whatever part of it the grid is."""
+    rows = np.concatenate([2 * grid[:1] - grid[1:2], grid, 2 * grid[-1:] - grid[-2:-1]], axis=0)
+    return np.concatenate([2 * rows[:, :1] - rows[:, 1:2], rows, 2 * rows[:, -1:] - rows[:, -2:-1]], axis=1)
+
+
+def board_region(
+    grid: NDArray[np.float64], depth_m: NDArray[np.float64], amplitude: NDArray[np.float64], camera: CameraModel
+) -> NDArray[np.bool_]:
+    """The board's pixels up to its outline, for the stray fit: the corners' hull one square further
+    out (outer_grid) and the pixels within OUTLINE_BAND_M of the board's plane (1/z linear in the
+    image coordinates, fitted to the hull's depth) connected to the hull; HULL_MARGIN_PX clear of
+    where they stop (not of the image's border). Near the outline the light behind the board mixes
+    in over the halo's width: what tells the share and the width apart."""
+    outer = board_mask(outer_grid(grid), depth_m.shape) & (depth_m > 0)
+    inner = board_mask(grid, depth_m.shape) & (depth_m > 0)
+    if not inner.any():
+        return outer
+    rows, cols = np.nonzero(inner)
+    terms = np.column_stack([(cols - camera.cx) / camera.fx, (rows - camera.cy) / camera.fy, np.ones(len(rows))])
+    strength = amplitude[rows, cols]
+    coefficients = least_squares_solve(terms * strength[:, None], strength / depth_m[rows, cols])
+    height, width = depth_m.shape
+    v, u = np.mgrid[0:height, 0:width]
+    inverse = ((u - camera.cx) / camera.fx) * coefficients[0] + ((v - camera.cy) / camera.fy) * coefficients[1]
+    plane = 1.0 / np.maximum(inverse + coefficients[2], 1e-6)
+    band = (depth_m > 0) & (np.abs(depth_m - plane) * inverse_cosine_image(camera) < OUTLINE_BAND_M)
+    _, labels = cv2.connectedComponents(band.astype(np.uint8))
+    touching = np.unique(labels[inner & band])
+    region = np.isin(labels, touching[touching > 0]).astype(np.uint8)
+    size = 2 * HULL_MARGIN_PX + 1
+    return outer | (cv2.erode(region, np.ones((size, size), np.uint8), borderValue=1) > 0)
+
+
+@lru_cache(maxsize=64)
+def self_weight(shape: tuple[int, int], sigma_px: float) -> NDArray[np.float64]:
+    """The weight of each pixel's own value in lens.halo(image, sigma_px) at it (~1 / 2 pi sigma^2).
+    That operator is separable, the same along both axes and, away from the image's border, periodic
+    in its reduction's block of f pixels: c(d) from delta images at the f offsets d in a block gives
+    h(dy, dx) = c(dy) c(dx) / c(0). Cached, read-only."""
+    factor = max(1, int(sigma_px // 4))
+    height, width = shape
+    y0, x0 = (height // 2) // factor * factor, (width // 2) // factor * factor
+    column = np.zeros(factor)
+    delta = np.zeros(shape, np.complex64)
+    for d in range(factor):
+        delta[y0 + d, x0] = 1.0
+        column[d] = float(halo(delta, sigma_px)[y0 + d, x0].real)
+        delta[y0 + d, x0] = 0.0
+    one = column / math.sqrt(column[0])
+    weights = np.outer(one[np.arange(height) % factor], one[np.arange(width) % factor])
+    weights.setflags(write=False)
+    return weights
+
+
 @dataclass
 class StrayFit:
     """One capture at one halo width: the share, its standard error and the weighted residual."""
@@ -298,7 +378,7 @@ def stray_fits(capture: Capture, grid: NDArray[np.float64]) -> list[StrayFit]:
     if amplitude.ndim == 3:
         amplitude = amplitude.mean(axis=2)
     phasor = amplitude * np.exp(1j * wavenumber * depth * inv_cos)
-    mask = board_mask(grid, depth.shape) & (depth > 0)
+    mask = board_region(grid, depth, amplitude, camera)
     # the squares' edges left out: there the core's model error (a few tenths of a px of blur) fits as
     # a narrow halo with a large share, which made the residual favour the narrowest widths
     gy, gx = np.gradient(cv2.GaussianBlur(amplitude, (0, 0), 1.0))
@@ -314,30 +394,35 @@ def stray_fits(capture: Capture, grid: NDArray[np.float64]) -> list[StrayFit]:
     y = (rows - camera.cy) / camera.fy
     measured = phasor[rows, cols]
     a = np.abs(measured)
-    weight = 1.0 / (a + 0.05 * np.median(a))  # shot noise: variance grows with the light
+    root = np.sqrt(1.0 / (a + 0.05 * np.median(a)))  # weights: shot noise's variance grows with the light
     plane_terms = np.column_stack([x, y, np.ones_like(x)])
+    depth_at, inv_cos_at = depth[rows, cols], inv_cos[rows, cols]
+    unturn = np.exp(-1j * wavenumber * depth_at * inv_cos_at)
+    # the plane's amplitude-weighted terms (its phase error) do not change with the width: their part
+    # of the normal equations is formed once
+    fixed = np.column_stack([a * x, a * y, a, a * x * x, a * x * y, a * y * y]) * root[:, None]
+    fixed_normal = fixed.T @ fixed
     fits = []
     for width_px in HALO_GRID_PX:
-        q = halo(phasor, width_px)[rows, cols]
+        # the pixel's own light (and noise) left out of its halo image
+        own = self_weight((depth.shape[0], depth.shape[1]), width_px)[rows, cols]
+        q = (halo(phasor, width_px)[rows, cols] - own * measured) / (1.0 - own)
         share = 0.0
         for _ in range(PLANE_ITERATIONS):
             core = (measured - share * q) / (1.0 - share)
-            z = np.angle(core * np.exp(-1j * wavenumber * depth[rows, cols] * inv_cos[rows, cols]))
-            z = depth[rows, cols] + z / (wavenumber * inv_cos[rows, cols])
+            z = depth_at + np.angle(core * unturn) / (wavenumber * inv_cos_at)
             strength = np.abs(core)
-            coefficients = np.linalg.lstsq(plane_terms * strength[:, None], strength / z, rcond=None)[0]
-            r_plane = inv_cos[rows, cols] / (plane_terms @ coefficients)
-            turned = np.exp(-1j * wavenumber * r_plane)
-            im_p, im_q = (measured * turned).imag, (q * turned).imag
-            design = np.column_stack([im_q, a * x, a * y, a, a * x * x, a * x * y, a * y * y])
-            root = np.sqrt(weight)
-            solution = np.linalg.lstsq(design * root[:, None], im_p * root, rcond=None)[0]
+            coefficients = least_squares_solve(plane_terms * strength[:, None], strength / z)
+            turned = np.exp(-1j * wavenumber * inv_cos_at / (plane_terms @ coefficients))
+            im_p, im_q = (measured * turned).imag * root, (q * turned).imag * root  # weighted
+            normal = np.empty((7, 7))
+            normal[0, 0], normal[0, 1:] = im_q @ im_q, im_q @ fixed
+            normal[1:, 0], normal[1:, 1:] = normal[0, 1:], fixed_normal
+            solution = normal_solve(normal, np.concatenate([[im_q @ im_p], im_p @ fixed]))
             share = float(np.clip(solution[0], -0.2, 0.4))
-        residual = im_p - design @ solution
-        chi2 = float(np.sum(weight * residual**2))
-        normal = (design * weight[:, None]).T @ design
-        variance = np.linalg.pinv(normal)[0, 0] * chi2 / max(len(residual) - design.shape[1], 1)
-        freedom = len(residual) - design.shape[1]
+        chi2 = float(np.sum((im_p - im_q * solution[0] - fixed @ solution[1:]) ** 2))
+        freedom = len(im_p) - len(solution)
+        variance = np.linalg.pinv(normal)[0, 0] * chi2 / max(freedom, 1)
         fits.append(StrayFit(float(solution[0]), math.sqrt(max(variance, 0.0)), chi2, freedom))
     return fits
 
