@@ -50,9 +50,9 @@ def test_the_arms_kinematic_sigma_is_estimated_from_the_views():
         result = solve(views, sim.camera, "eye_in_hand", robot_model=True)
         lengths = float(np.sqrt(np.mean(np.square(sim.robot_error.lengths_m))))
         estimates.append((result.noise["kinematic_length_mm"] * 1e-3, lengths))
-        if level < 0.2e-3:  # the views cannot see the flange length c4: its prior stays the spec's 0.3 mm
-            assert result.noise["kinematic_length_mm"] < 0.25
-            assert result.sigma_translation_m[2] > 0.3e-3, result.sigma_translation_m
+        if level < 0.2e-3:  # the views cannot see the flange length c4: its prior is the arm's sigma, in tz
+            sigma_c4 = result.noise["kinematic_length_mm"] * 1e-3
+            assert sigma_c4 < 0.25e-3 and result.sigma_translation_m[2] > sigma_c4, result.sigma_translation_m
     (good, good_true), (bad, bad_true) = estimates
     assert bad > 1.5 * good
     assert 0.5 < bad / bad_true < 1.6 and good < 0.3e-3
@@ -123,19 +123,20 @@ def test_poses_in_metres_are_refused_naming_pos_mm():
         solve(views, sim.camera, "eye_to_hand", robot_model=True)
 
 
-def test_the_parameters_no_view_separates_keep_the_specs_prior_whatever_the_arm_reads():
-    """c1, c4 and the joint-1 and joint-6 offsets act exactly as a change of the base or flange frame:
-    an arm whose other parameters read 0.1 mm / mrad still has them at the spec's 0.3 (or its own
-    sigma if worse), and the unknowns' units follow (error(u) = sigmas * u)."""
-    from cellctl import kinematics
-    from cellctl.calibration.robot_error import INSEPARABLE, LENGTH_SIGMA_M, RobotKinematics
+def test_a_sigma_resting_on_few_degrees_of_freedom_is_widened_to_the_student_t_interval():
+    """A variance the data alone estimated (the robot poses', ~10 dof with 20 views) makes the error
+    Student-t distributed: 3 sigma must be t's 99.73 % interval (t_10: 4.09 / 3 = 1.36 x the sigma),
+    one of pixels (thousands of dof) or a stated prior is not widened; mixed, Satterthwaite's nu."""
+    from scipy.stats import norm, t
 
-    robot = RobotKinematics(kinematics.fk(kinematics.READY_JOINTS_RAD)[None])
-    good, bad = robot.with_sigma(0.1e-3, 0.1e-3), robot.with_sigma(0.5e-3, 0.5e-3)
-    others = [k for k in range(12) if k not in INSEPARABLE]
-    assert np.allclose(good.sigmas()[list(INSEPARABLE)], LENGTH_SIGMA_M)
-    assert np.allclose(good.sigmas()[others], 0.1e-3) and np.allclose(bad.sigmas(), 0.5e-3)
-    unit = np.eye(12)
-    assert good.error(unit[5]).lengths_m[5] == pytest.approx(0.3e-3)  # the flange length c4
-    assert good.error(unit[0]).lengths_m[0] == pytest.approx(0.1e-3)  # a1
-    assert good.error(unit[11]).offsets_rad[5] == pytest.approx(0.3e-3)  # the joint-6 offset
+    from cellctl.calibration.refine import _tail_factors
+
+    ones = np.ones(12)
+    dof = {"pixel": 3000.0, "robot_translation": 10.0, "intrinsics": np.inf, "kinematic_length": 5.0}
+    robot = _tail_factors({"robot_translation": ones, "pixel": 0 * ones}, dof)
+    assert robot == pytest.approx(t.ppf(0.99865, 10) / norm.ppf(0.99865) * ones)
+    assert _tail_factors({"pixel": ones}, dof) == pytest.approx(ones, abs=2e-3)
+    assert np.all(_tail_factors({"intrinsics": ones, "kinematic_length": ones}, dof) == 1.0)
+    nu = 4.0 / (1.0 / 10.0 + 1.0 / 3000.0)  # equal parts: (1 + 1)^2 / (1/10 + 1/3000)
+    mixed = _tail_factors({"robot_translation": ones, "pixel": ones}, dof)
+    assert mixed == pytest.approx(t.ppf(0.99865, nu) / norm.ppf(0.99865) * ones)

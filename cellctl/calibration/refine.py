@@ -18,14 +18,14 @@ moved. With a robot model, the kinematic errors' sigma (one for the six lengths,
 joint offsets) is a variance component too: the spec's sigma is its prior, worth
 KINEMATIC_PRIOR_DOF observations, and the parameters the views determine (redundancy share
 1 - their posterior variance) are the others, so an arm better or worse than the spec gets its own
-sigma, except the parameters the views cannot see (robot_error.INSEPARABLE: the joint-6 offset and
-the flange length act exactly as a change of camera_in_tcp, the joint-1 offset and the shoulder
-height as one of the base frame): they keep the spec's sigma at least, as nothing in the data speaks
-for a better arm there. The covariance of the globals is then (J^T P J)^-1 of the final adjustment:
-the intrinsics' and the kinematics' prior uncertainty and the robot's pose errors propagate into X's
-sigma through their correlations. Where part of a pose parameter's variance rests on a sigma the data
-estimated with few degrees of freedom (the arm's, ~5; the robot poses', ~10), its sigma is widened
-so that 3 sigma is the Student-t interval of a Gaussian's 3 sigma (Satterthwaite; _tail_factors).
+sigma, and so do the parameters the views cannot see (robot_error.INSEPARABLE: the joint-6 offset
+and the flange length act exactly as a change of camera_in_tcp, the joint-1 offset and the shoulder
+height as one of the base frame), which are left out of the pooling. The covariance of the globals
+is then (J^T P J)^-1 of the final adjustment: the intrinsics' and the kinematics' prior uncertainty
+and the robot's pose errors propagate into X's sigma through their correlations. Where part of a
+pose parameter's variance rests on a sigma the data alone estimated with few degrees of freedom (the
+robot poses', ~10 with 20 views), its sigma is widened so that 3 sigma is the Student-t interval of a
+Gaussian's 3 sigma (Satterthwaite; _tail_factors).
 
 Gross corner errors: the robust (soft-L1) pass is repeated at the robot pose sigma the views show
 (a robust variance factor; _robust_pass), then corners whose residual exceeds CORNER_OUTLIER_K
@@ -68,6 +68,10 @@ ROBUST_ROBOT_SIGMA_MAX = (0.02, 0.02)
 ROBUST_GROWTH_MAX = 10.0  # the pose sigma grows at most this much per robust pass (the fit follows it)
 CHI2_3_MEDIAN_OVER_3 = 0.789  # the median of chi-square(3) / 3: the median view's factor of a true sigma
 TAIL_PROBABILITY = 0.99865  # a Gaussian's 3 sigma, one-sided: the sigma's tail factors match it
+# The variance components whose sigma the data alone estimate (no prior): the tail factors' sources. The
+# arm's kinematic sigma has the spec as its prior, and it already over-covers the arms better than the
+# spec at 1 sigma (the prior's pull): widening it too put tz / rz at 83-88 % within 1 sigma.
+TAIL_SOURCES = ("pixel", "robot_rotation", "robot_translation")
 ROBOT_SIGMA_FLOOR_M = 0.01e-3
 
 
@@ -464,7 +468,7 @@ def _variance_parts(
     (N^-1 = sum_g N^-1 N_g N^-1 for N = sum_g N_g), and each source's degrees of freedom: the corner
     pixels and the robot poses' rotations and translations have the sigma the data support (their
     redundancy), the arm's lengths and offsets theirs (the prior's KINEMATIC_PRIOR_DOF and the views'),
-    the intrinsics' priors and the inseparable kinematic parameters held at the spec are stated (inf)."""
+    the intrinsics' priors are stated (inf)."""
     g, n = problem.g, problem.n
     size = g + 6 * n
     full = np.zeros((size, size))
@@ -495,25 +499,19 @@ def _variance_parts(
     }
     if problem.kinematics is not None:
         robot = problem.kinematics
-        held = np.zeros(robot.count, bool)  # the inseparable ones at the spec: a stated prior
-        spec = np.r_[[LENGTH_SIGMA_M] * 6, [OFFSET_SIGMA_RAD] * 6]
-        group = np.r_[[robot.length_sigma_m] * 6, [robot.offset_sigma_rad] * 6]
-        held[list(INSEPARABLE)] = group[list(INSEPARABLE)] <= spec[list(INSEPARABLE)]
         kinematic = np.arange(problem.k0, g)
         kinematic_share = 1.0 - np.diag(cov_g)[problem.k0 : g]
-        for name, part in (("inseparable_length_at_spec", slice(0, 6)), ("inseparable_offset_at_spec", slice(6, 12))):
+        inseparable = np.zeros(robot.count, bool)
+        inseparable[list(INSEPARABLE)] = True
+        for group, part in (("length", slice(0, 6)), ("offset", slice(6, 12))):
             mask = np.zeros(robot.count, bool)
             mask[part] = True
-            parts[name] = share(kinematic[mask & held])
-            dof[name] = np.inf
-        for name, part in (("kinematic_length", slice(0, 6)), ("kinematic_offset", slice(6, 12))):
-            mask = np.zeros(robot.count, bool)
-            mask[part] = True
-            separable = mask & ~held
-            parts[name] = share(kinematic[separable])
-            used = mask.copy()
-            used[list(INSEPARABLE)] = False
-            dof[name] = KINEMATIC_PRIOR_DOF + float(np.clip(kinematic_share[used], 0.0, 1.0).sum())
+            parts[f"kinematic_{group}"] = share(kinematic[mask & ~inseparable])
+            parts[f"inseparable_{group}"] = share(kinematic[mask & inseparable])
+            used = mask & ~inseparable
+            dof[f"kinematic_{group}"] = dof[f"inseparable_{group}"] = KINEMATIC_PRIOR_DOF + float(
+                np.clip(kinematic_share[used], 0.0, 1.0).sum()
+            )
     total = np.asarray(columns[:12, :12].diagonal(), float)
     parts["pixel"] = np.clip(total - sum(parts.values()), 0.0, None)
     pixel_rows = 2 * len(problem.corners.view) - 12
@@ -529,7 +527,7 @@ def _tail_factors(parts: dict[str, NDArray[np.float64]], dof: dict[str, float]) 
     from scipy.stats import norm, t
 
     total = sum(parts.values())
-    spread = sum(v**2 / dof[k] for k, v in parts.items() if np.isfinite(dof[k]))
+    spread = sum(v**2 / dof[k] for k, v in parts.items() if k in TAIL_SOURCES)
     nu = np.where(spread > 0, total**2 / np.maximum(spread, 1e-300), np.inf)
     quantile = float(norm.ppf(TAIL_PROBABILITY))
     factors = np.where(np.isfinite(nu), t.ppf(TAIL_PROBABILITY, np.clip(nu, 1.0, None)) / quantile, 1.0)

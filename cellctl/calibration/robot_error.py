@@ -5,7 +5,8 @@ kinematics, the branch nearest the ready posture); the true ones follow from the
 cellctl.kinematics.KinematicError, estimated in units of their prior sigma: the part the views
 determine is estimated, and the part they cannot (INSEPARABLE: the joint-6 offset and the flange
 length act exactly as a change of the flange frame, camera_in_tcp; the joint-1 offset and the
-shoulder height as one of the base frame) enters the sigma through its prior, never below the spec's.
+shoulder height as one of the base frame) enters the sigma through its prior: the group's sigma, the
+spec's pooled with what the arm's other parameters show (refine._kinematic_sigma).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ JOINTS_MATCH_RAD = 1e-3
 # lengths a1 a2 c1 c2 c3 c4 then the six joint offsets): c1 and the joint-1 offset move the whole arm
 # in the base frame (a change of target_in_base eye-in-hand, of camera_in_base eye-to-hand), c4 and
 # the joint-6 offset move the flange in its own frame (camera_in_tcp, target_in_tcp). The views say
-# nothing about them, so their prior sigma is the spec's at least, whatever the arm's others read.
+# nothing about them: their sigma is the arm's as its other parameters show it (not pooled from them).
 INSEPARABLE = (2, 5, 6, 11)
 
 
@@ -79,12 +80,8 @@ class RobotKinematics:
         return other
 
     def sigmas(self) -> NDArray[np.float64]:
-        """(12,) prior sigma of each unknown (m, rad): the group's, the spec's at least where INSEPARABLE."""
-        sigma = np.r_[[self.length_sigma_m] * 6, [self.offset_sigma_rad] * 6]
-        spec = np.r_[[LENGTH_SIGMA_M] * 6, [OFFSET_SIGMA_RAD] * 6]
-        index = list(INSEPARABLE)
-        sigma[index] = np.maximum(sigma[index], spec[index])
-        return np.asarray(sigma, float)
+        """(12,) prior sigma of each unknown (m, rad): its group's (lengths, offsets)."""
+        return np.asarray(np.r_[[self.length_sigma_m] * 6, [self.offset_sigma_rad] * 6], float)
 
     def error(self, u: NDArray[Any]) -> kinematics.KinematicError:
         values = (self.sigmas() * np.asarray(u[:12], float)).tolist()
