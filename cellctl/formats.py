@@ -154,15 +154,23 @@ def read_json(path: str | Path, what: str = "file") -> Any:
     """Parse a JSON file; a missing or malformed file is a FormatError naming it."""
     path = Path(path)
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except FileNotFoundError:
         raise FormatError(f"{path}: missing {what}") from None
     except OSError as error:
         raise FormatError(f"{path}: cannot read {what}: {error.strerror}") from None
     try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        utf16 = data[:2] in (b"\xff\xfe", b"\xfe\xff")  # Windows PowerShell 5's Out-File writes UTF-16 with a BOM
+        hint = "a UTF-16 file: save it as UTF-8" if utf16 else f"byte {error.start}: save it as UTF-8"
+        raise FormatError(f"{path}: not UTF-8 text ({hint})") from None
+    try:
         return json.loads(text)
     except json.JSONDecodeError as error:
         raise FormatError(f"{path}: not valid JSON (line {error.lineno}: {error.msg})") from None
+    except RecursionError:
+        raise FormatError(f"{path}: JSON nested too deeply (arrays or objects within each other)") from None
 
 
 def read_image(path: str | Path, what: str = "image") -> NDArray[Any]:
