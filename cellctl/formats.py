@@ -11,6 +11,7 @@ gave no measurement; on disk it is uint16 times depth_scale with 0 for no measur
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import shutil
@@ -25,13 +26,22 @@ from numpy.typing import NDArray
 from cellctl.errors import FormatError
 from cellctl.geometry import pose_from_robtarget, quaternion_norm_error, robtarget_from_pose
 
+log = logging.getLogger(__name__)
+
 MOUNTS = ("eye_in_hand", "eye_to_hand")
 # What a real cell can have: nothing it measures lies farther than this along an axis of the robot base
 # frame (metres); images are at most this many pixels a side; a surface has at most this many elements.
 CELL_EXTENT_M = 20.0
 MAX_IMAGE_SIDE_PX = 16384
 MAX_FOCAL_PX = 1e6  # a 600 mm lens on 1 um pixels; fx = 1e20 is a broken camera.json
-MAX_SURFACE_ELEMENTS = 20_000_000
+MAX_SURFACE_ELEMENTS = 5_000_000  # read: ~1 GB (a 1e6-vertex, 2e6-triangle ASCII grid: 0.2 GB, 8 s)
+# A surface finer than the planner's resolution (planning.surfaces.height_field's 10 mm grid) is merged on
+# reading to vertices SURFACE_MERGE_M apart when it has more than SURFACE_MERGE_ABOVE triangles (the spray
+# coverage's samples scale per triangle: 200 k triangles took 4.3 GB, 2 M were OOM-killed at 22.7 GB); what
+# is left above MAX_SURFACE_TRIANGLES (10 m^2 at 10 mm) is more than a cell sprays and is refused.
+SURFACE_MERGE_M = 0.01
+SURFACE_MERGE_ABOVE = 100_000
+MAX_SURFACE_TRIANGLES = 200_000
 # the files write_capture puts in a capture folder: it replaces a folder only if it holds nothing else
 CAPTURE_FILES = frozenset({"depth.png", "intensity.png", "camera.json", "pose.json"})
 CAPTURE_REQUIRED = frozenset({"depth.png", "camera.json"})
@@ -875,6 +885,22 @@ def read_surface(path: str | Path) -> Surface:
     vertices = np.asarray(mesh.vertices, float)
     if not np.all(np.isfinite(vertices)):
         raise FormatError(f"{path}: vertices must be finite numbers (found NaN or infinity)")
+    read = len(mesh.triangles)
+    if read > SURFACE_MERGE_ABOVE and np.abs(vertices).max() <= CELL_EXTENT_M:
+        mesh = mesh.simplify_vertex_clustering(SURFACE_MERGE_M)
+        if len(mesh.triangles) > MAX_SURFACE_TRIANGLES:
+            raise FormatError(
+                f"{path}: {read} triangles, still {len(mesh.triangles)} with vertices merged "
+                f"{SURFACE_MERGE_M * 1000:g} mm apart: more than a cell's surface (at most {MAX_SURFACE_TRIANGLES})"
+            )
+        log.info(
+            "%s: %d triangles merged to %d (vertices %g mm apart)",
+            path,
+            read,
+            len(mesh.triangles),
+            1000 * SURFACE_MERGE_M,
+        )
+        vertices = np.asarray(mesh.vertices, float)
     extent = vertices.max(axis=0) - vertices.min(axis=0)
     if np.abs(vertices).max() > CELL_EXTENT_M or extent.max() > CELL_EXTENT_M:
         raise FormatError(
@@ -883,6 +909,8 @@ def read_surface(path: str | Path) -> Surface:
             "(millimetres? scale it by 0.001)"
         )
     normals = np.asarray(mesh.vertex_normals, float) if mesh.has_vertex_normals() else None
+    if normals is not None and read > SURFACE_MERGE_ABOVE:  # merged normals are means of unit ones
+        normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
     return Surface(vertices, np.asarray(mesh.triangles, np.int64), normals)
 
 

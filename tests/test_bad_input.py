@@ -92,7 +92,7 @@ def test_a_ply_header_claiming_two_billion_vertices_is_refused_before_allocating
     code, line = run_cli(capsys, "plan", "spray", "--surface", str(path))
     assert code == 2
     assert line == (
-        f"cellctl plan: {path}: the PLY header claims 2000000000 vertex elements; a cell's surface has at most 20000000"
+        f"cellctl plan: {path}: the PLY header claims 2000000000 vertex elements; a cell's surface has at most 5000000"
     )
 
 
