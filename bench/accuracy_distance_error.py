@@ -147,7 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         camera = dataclasses.replace(helios_camera_model(), unambiguous_range_m=draw.range_m)
         estimate = measure(draw, camera, args.handeye)
         table = np.array(estimate.distance_error if estimate.distance_error is not None else np.zeros((0, 3)))
-        inside = (table[:, 0] >= SPAN_M[0] - 0.0125) & (table[:, 0] <= SPAN_M[1] + 0.0125) if len(table) else []
+        inside = np.zeros(len(table), bool)
+        if len(table):
+            inside = (table[:, 0] >= SPAN_M[0] - 0.0125) & (table[:, 0] <= SPAN_M[1] + 0.0125)
         rows = table[inside]
         if not len(rows):
             print(f"| {draw.index} (seed {draw.seed}) | no distance error measured in {SPAN_M} m |", flush=True)
