@@ -90,3 +90,24 @@ def test_the_robust_pass_keeps_the_real_sets_good_corners_though_its_poses_disag
         dropped += residual[out].tolist()
     assert 0 < len(dropped) <= 0.01 * (len(kept) + len(dropped)), len(dropped)
     assert min(dropped) > np.percentile(kept, 99), (sorted(dropped), np.percentile(kept, 99))
+
+
+@pytest.mark.parametrize("copy", [False, True])
+def test_a_view_listed_twice_is_refused_not_counted_as_new_data(fixtures_dir, tmp_path, capsys, copy):
+    """hostile6 F4: the 15 real views listed twice calibrated with exit 0 and sigma 8-9 mm for the
+    15 views' 9-14 (as if the copies were new data). The same image twice, or a byte-identical copy
+    under another name, is refused in one line naming poses.json's entries."""
+    folder = tmp_path / "dup"
+    shutil.copytree(fixtures_dir / "real_eye_in_hand_circlegrid", folder)
+    data = json.loads((folder / "poses.json").read_text())
+    extra = dict(data["poses"][0])
+    if copy:
+        shutil.copy(folder / extra["image"], folder / "copy.png")
+        extra["image"] = "copy.png"
+    data["poses"].append(extra)
+    (folder / "poses.json").write_text(json.dumps(data))
+    assert main(["calibrate", str(folder)]) == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    n = len(data["poses"]) - 1
+    expected = f"poses[{n}]'s image copy.png is a copy of poses[0]'s" if copy else f"poses[{n}] repeats poses[0]"
+    assert expected in line and "poses.json" in line, line

@@ -43,7 +43,7 @@ from cellctl.calibration.closed_form import (
     view_differences,
 )
 from cellctl.calibration.refine import Adjustment, Corners, adjust, intrinsic_value, project
-from cellctl.calibration.robot_error import RobotKinematics
+from cellctl.calibration.robot_error import RobotKinematics, check_dataset_joints
 from cellctl.calibration.targets import Detection, DetectionFailure, detect_target, symmetry_warning
 from cellctl.errors import CalibrationError
 from cellctl.formats import CalibrationDataset, CameraModel
@@ -418,6 +418,41 @@ def _intrinsics_warnings(camera: CameraModel, adjustment: Adjustment) -> list[st
     ]
 
 
+def _require_distinct_views(dataset: CalibrationDataset, found: set[str] | None = None) -> None:
+    """Each photograph counts once: a view repeated in poses.json (the same image, or a byte-identical
+    copy under another name) would enter the adjustment as new data and shrink the sigma (hostile6
+    F4: the real set's 15 views listed twice read sigma 8-9 mm for its 9-14). Without found, the
+    names; with it, the copies among the views whose target was found (blank frames are rejected by
+    the detection, with their reason, not here)."""
+    import hashlib
+
+    poses_json = dataset.folder / "poses.json"
+    names: dict[str, int] = {}
+    digests: dict[bytes, int] = {}
+    for index, view in enumerate(dataset.views):
+        name = str(view.image)
+        if name in names:
+            raise CalibrationError(
+                f"{poses_json}: poses[{index}] repeats poses[{names[name]}] (the same image {name}); "
+                "each view counts once, a repeated one would shrink the sigma as if it were new data"
+            )
+        names[name] = index
+        if found is None or name not in found:
+            continue
+        try:
+            digest = hashlib.sha256((dataset.folder / view.image).read_bytes()).digest()
+        except OSError:
+            continue  # observe names an unreadable image
+        if digest in digests:
+            first = digests[digest]
+            raise CalibrationError(
+                f"{poses_json}: poses[{index}]'s image {name} is a copy of poses[{first}]'s "
+                f"{dataset.views[first].image}; each view counts once, a repeated one would shrink the sigma "
+                "as if it were new data"
+            )
+        digests[digest] = index
+
+
 def _require_millimetres(observations: list[ViewObservation]) -> None:
     """A flange at the robot's base origin cannot be: every pose within METRES_AS_MM of it means
     poses.json's pos_mm was written in metres."""
@@ -738,7 +773,14 @@ def calibrate(
     warnings = []
     if symmetry := symmetry_warning(dataset.target):
         warnings.append(symmetry)
+    _require_distinct_views(dataset)
+    if robot_model:
+        try:
+            check_dataset_joints(dataset)
+        except ValueError as error:
+            raise CalibrationError(f"robot model irb4600: {error}") from None
     observations, rejected = observe(dataset)
+    _require_distinct_views(dataset, {o.image for o in observations})
     result = solve(
         observations,
         dataset.camera,
