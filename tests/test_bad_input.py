@@ -445,3 +445,40 @@ def test_calibrate_with_a_square_ten_times_too_small_is_one_line_in_the_default_
     assert line.startswith(f"cellctl calibrate: {dataset}: ")
     assert "target.json" in line
     assert not out.exists()
+
+
+# ---------------------------------------------------------------- recorded joints (review6 R0, R13)
+
+
+def test_calibrate_names_the_poses_entry_whose_recorded_joints_disagree_with_its_tcp(capsys, tmp_path, fixtures_dir):
+    from cellctl import kinematics
+    from cellctl.formats import read_calibration_dataset
+
+    dataset = tmp_path / "calib"
+    shutil.copytree(fixtures_dir / "real_eye_in_hand_circlegrid", dataset)
+    views = read_calibration_dataset(dataset).views
+    elsewhere = kinematics.ik_nearest(views[4].tcp_in_base, kinematics.READY_JOINTS_RAD)  # poses[4]'s joints
+    moved = np.linalg.norm(kinematics.fk(elsewhere)[:3, 3] - views[5].tcp_in_base[:3, 3]) * 1000
+    edit_json(
+        dataset / "poses.json", lambda data: data["poses"][5].__setitem__("joints_deg", np.degrees(elsewhere).tolist())
+    )
+    code, line = run_cli(capsys, "calibrate", str(dataset), "--robot-model", "irb4600")
+    assert code == 2
+    assert line.startswith(
+        f"cellctl calibrate: {dataset}: robot model irb4600: poses.json field 'poses[5].joints_deg' "
+        f"({views[5].image}): the joints put the flange {moved:.1f} mm / "
+    )
+    assert "usually a tool frame active when recording: the tcp must be the flange, tool0" in line
+
+
+def test_calibrate_names_the_poses_entry_outside_the_arms_reach(capsys, tmp_path, fixtures_dir):
+    dataset = tmp_path / "calib"
+    shutil.copytree(fixtures_dir / "real_eye_in_hand_circlegrid", dataset)
+    edit_json(dataset / "poses.json", lambda data: data["poses"][3]["tcp"].__setitem__("pos_mm", [4000.0, 0.0, 500.0]))
+    code, line = run_cli(capsys, "calibrate", str(dataset), "--robot-model", "irb4600")
+    assert code == 2
+    image = json.loads((dataset / "poses.json").read_text())["poses"][3]["image"]
+    assert line == (
+        f"cellctl calibrate: {dataset}: robot model irb4600: poses.json field 'poses[3].tcp' ({image}): "
+        "the reported flange pose is outside the IRB 4600's reach"
+    )

@@ -71,5 +71,5 @@ def test_the_hand_eye_robot_model_takes_the_recorded_joints_and_refuses_joints_o
     error = kinematics.KinematicError((0.0,) * 6, (0.0, 0.0, 0.0, 0.3e-3, 0.3e-3, 0.0))
     apart = np.linalg.norm(error.true_flange(JOINTS)[:3, 3] - error.true_flange(guessed.joints[0])[:3, 3])
     assert apart > 5e-5
-    with pytest.raises(ValueError, match=r"view 1: its joints put the flange .* mm .* from its reported pose"):
+    with pytest.raises(ValueError, match=r"view 1: the joints put the flange .* mm .* from the reported tcp"):
         RobotKinematics(tcp, joints=[JOINTS, JOINTS])

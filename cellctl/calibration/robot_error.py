@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellctl import kinematics
+from cellctl.formats import CalibrationDataset
 from cellctl.geometry import transform_difference
 
 # An IRB 4600 without the Absolute Accuracy option: tenths of a mm and of a mrad per parameter.
@@ -33,6 +34,38 @@ JOINTS_MATCH_RAD = 1e-3
 # the joint-6 offset move the flange in its own frame (camera_in_tcp, target_in_tcp). The views say
 # nothing about them: their sigma is the arm's as its other parameters show it (not pooled from them).
 INSEPARABLE = (2, 5, 6, 11)
+
+
+def arm_joints(tcp_in_base: NDArray[Any], given: NDArray[Any] | None) -> NDArray[np.float64]:
+    """The arm's joints at a reported flange pose: the recorded ones, checked against it, or else the
+    inverse-kinematics branch nearest the ready posture; ValueError saying which is wrong."""
+    tcp = np.asarray(tcp_in_base, float)
+    if given is None:
+        q = kinematics.ik_nearest(tcp, kinematics.READY_JOINTS_RAD)
+        if q is None:
+            raise ValueError("the reported flange pose is outside the IRB 4600's reach")
+        return np.asarray(q, float)
+    q = np.asarray(given, float).reshape(6)
+    moved, turned = transform_difference(kinematics.fk(q), tcp)
+    if moved > JOINTS_MATCH_M or turned > JOINTS_MATCH_RAD:
+        raise ValueError(
+            f"the joints put the flange {moved * 1000:.1f} mm / {turned * 1000:.1f} mrad from the reported tcp "
+            "(usually a tool frame active when recording: the tcp must be the flange, tool0; else joints and "
+            "pose of different moments or robots)"
+        )
+    return q
+
+
+def check_dataset_joints(dataset: CalibrationDataset) -> None:
+    """Every view of a calibration dataset within the IRB 4600's reach, its recorded joints (where
+    given) agreeing with its tcp: ValueError naming poses.json's entry, its field and its image
+    (checked before detection, so the index is the file's, not the usable views')."""
+    for index, view in enumerate(dataset.views):
+        try:
+            arm_joints(view.tcp_in_base, view.joints_rad)
+        except ValueError as error:
+            field = "tcp" if view.joints_rad is None else "joints_deg"
+            raise ValueError(f"poses.json field 'poses[{index}].{field}' ({view.image}): {error}") from None
 
 
 class RobotKinematics:
@@ -53,20 +86,10 @@ class RobotKinematics:
         elsewhere the branch nearest the ready posture."""
         chosen = []
         for i, tcp in enumerate(np.asarray(tcp_in_base, float)):
-            given = joints[i] if joints is not None else None
-            if given is None:
-                q = kinematics.ik_nearest(tcp, kinematics.READY_JOINTS_RAD)
-                if q is None:
-                    raise ValueError(f"view {i}: the reported flange pose is outside the IRB 4600's reach")
-            else:
-                q = np.asarray(given, float).reshape(6)
-                moved, turned = transform_difference(kinematics.fk(q), tcp)
-                if moved > JOINTS_MATCH_M or turned > JOINTS_MATCH_RAD:
-                    raise ValueError(
-                        f"view {i}: its joints put the flange {moved * 1000:.1f} mm / {turned * 1000:.1f} mrad from "
-                        "its reported pose (joints and pose of different moments or robots?)"
-                    )
-            chosen.append(q)
+            try:
+                chosen.append(arm_joints(tcp, joints[i] if joints is not None else None))
+            except ValueError as error:
+                raise ValueError(f"view {i}: {error}") from None
         self.joints = np.array(chosen)
         self.length_sigma_m = length_sigma_m
         self.offset_sigma_rad = offset_sigma_rad
