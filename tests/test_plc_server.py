@@ -246,6 +246,64 @@ def test_cellctl_sim_plc_sends_a_command_and_prints_the_state(server, capsys):
     assert main(["sim", "plc", "--port", str(server.address[1]), "--command", "Fly"]) == 2  # one clear line
 
 
+def test_cellctl_sim_plc_waits_for_a_daemon_that_is_not_serving_yet(capsys):
+    from cellctl.cli import main
+
+    holder = socket.socket()  # bound, not listening: a connection is refused, as before `cellctl run` serves
+    holder.bind(("127.0.0.1", 0))
+    port = holder.getsockname()[1]
+    done = threading.Event()
+
+    def serve_late() -> None:
+        time.sleep(1.0)
+        holder.close()
+        with ModbusPlcServer("tcp", host="127.0.0.1", port=port) as late:
+            late.publish({registers.STATE: registers.State.IDLE})
+            if late.wait_command(20.0):
+                late.take_command()
+            done.wait(30.0)
+
+    serving = threading.Thread(target=serve_late)
+    serving.start()
+    try:
+        assert main(["sim", "plc", "--port", str(port), "--command", "Reset", "--wait", "20"]) == 0
+    finally:
+        done.set()
+        serving.join()
+    assert "command Reset taken" in capsys.readouterr().err
+    holder = socket.socket()
+    holder.bind(("127.0.0.1", 0))  # nothing will serve here
+    with holder:
+        assert main(["sim", "plc", "--port", str(holder.getsockname()[1]), "--wait", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot connect" in err[0] and "within 0 s (is `cellctl run` serving there?)" in err[0]
+
+
+def test_cellctl_sim_plc_watch_ends_once_the_recipe_comes_to_rest(server, capsys):
+    from cellctl.cli import main
+
+    server.publish({registers.STATE: registers.State.IDLE})
+
+    def run_recipe() -> None:
+        if server.wait_command(10.0):
+            server.take_command()
+            server.publish({registers.STATE: registers.State.EXECUTE})
+            time.sleep(0.5)
+            server.publish({registers.STATE: registers.State.COMPLETE})
+
+    daemon = threading.Thread(target=run_recipe)
+    daemon.start()
+    codes: list[int] = []
+    argv = ["sim", "plc", "--port", str(server.address[1]), "--recipe", "1", "--command", "Start", "--watch", "600"]
+    watching = threading.Thread(target=lambda: codes.append(main(argv)))
+    watching.start()
+    watching.join(60.0)  # a bound on the wait (the watch asked 600 s), not a figure
+    daemon.join()
+    assert not watching.is_alive() and codes == [0]
+    states = [line.split()[1] for line in capsys.readouterr().out.splitlines()]
+    assert states[-1] == "Complete" and "Execute" in states
+
+
 def test_wait_command_wakes_when_the_plc_writes_and_times_out_otherwise(server, client):
     assert server.wait_command(0.05) is False
     writer = threading.Timer(0.1, lambda: client.write_register(registers.COMMAND, 4, device_id=1))

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from drivers.plc.twin import PlcTwin
     from drivers.sim.scenes import Scene
 
 
@@ -96,7 +97,20 @@ def _register_plc(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "--command", dest="plc_command", help="PackML command to send: a name (Start, Stop, Reset, ...) or 1..9"
     )
     plc.add_argument("--recipe", type=int, help="recipe number written before the command")
-    plc.add_argument("--watch", type=float, default=0.0, help="seconds to keep beating and printing the state")
+    plc.add_argument(
+        "--watch",
+        type=float,
+        default=0.0,
+        help="seconds to keep beating and printing the state; after a command, the watch ends early once the "
+        "cell has moved on and come to rest in Complete, Stopped or Aborted",
+    )
+    plc.add_argument(
+        "--wait",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="seconds to wait for the daemon: its Modbus server to answer, then the command to be taken (default 30)",
+    )
     plc.add_argument(
         "--pump-prime-s",
         type=float,
@@ -114,10 +128,11 @@ def run_plc(args: argparse.Namespace) -> int:
 
     from cellctl.errors import ConfigError
     from drivers.plc import registers
-    from drivers.plc.twin import PlcTwin
 
     if not 0 <= args.watch < float("inf"):
         raise ConfigError(f"--watch must be a finite number of seconds >= 0, got {args.watch:g}")
+    if not 0 <= args.wait <= 3600:
+        raise ConfigError(f"--wait must be 0 to 3600 s, got {args.wait:g}")
     if not 0 <= args.pump_prime_s < float("inf"):
         raise ConfigError(f"--pump-prime-s must be a finite number of seconds >= 0, got {args.pump_prime_s:g}")
     if args.recipe is not None and not 0 <= args.recipe <= 0xFFFF:
@@ -126,15 +141,17 @@ def run_plc(args: argparse.Namespace) -> int:
         command = registers.command_number(args.plc_command) if args.plc_command is not None else None
     except ValueError as error:
         raise ConfigError(f"--command: {error}") from None
-    with PlcTwin(args.host, args.port, pump_prime_s=None if args.no_pump else args.pump_prime_s) as plc:
+    with _connect(args) as plc:
         if command is not None:
             plc.command(command, args.recipe)
-            plc.wait_taken()
+            plc.wait_taken(args.wait)
             print(f"cellctl sim plc: command {registers.COMMANDS[command]} taken", file=sys.stderr)
         deadline = time.monotonic() + args.watch
         last: tuple[object, bool] | None = None
+        moved_on = False  # a state outside AT_REST seen since the command (the register may lag the take)
         while True:
             state = plc.read_state()
+            moved_on = moved_on or state.state_name not in AT_REST
             if (state, plc.pump_ready) != last:
                 print(
                     f"state {state.state_name} step {state.step} progress {state.progress}% alarm {state.alarm} "
@@ -143,9 +160,37 @@ def run_plc(args: argparse.Namespace) -> int:
                     flush=True,
                 )
                 last = (state, plc.pump_ready)
-            if time.monotonic() >= deadline:
+            if time.monotonic() >= deadline or (command is not None and moved_on and state.state_name in AT_REST):
                 return 0
             time.sleep(0.2)
+
+
+AT_REST = ("Complete", "Stopped", "Aborted")  # where a recipe run ends; sim plc's watch ends there after a command
+
+
+def _connect(args: argparse.Namespace) -> PlcTwin:
+    """The PLC twin on the daemon's Modbus server, tried every 0.5 s for --wait s (a daemon just started
+    opens its server after its set-up); pymodbus's line per refused attempt is kept quiet meanwhile."""
+    import logging
+    import time
+
+    from cellctl.errors import PlcError
+    from drivers.plc.twin import PlcTwin
+
+    deadline = time.monotonic() + args.wait
+    pymodbus = logging.getLogger("pymodbus")
+    level = pymodbus.level
+    pymodbus.setLevel(logging.CRITICAL)
+    try:
+        while True:
+            try:
+                return PlcTwin(args.host, args.port, pump_prime_s=None if args.no_pump else args.pump_prime_s)
+            except PlcError as error:
+                if time.monotonic() >= deadline:
+                    raise PlcError(f"{error} within {args.wait:g} s (is `cellctl run` serving there?)") from None
+                time.sleep(0.5)
+    finally:
+        pymodbus.setLevel(level)
 
 
 SUBCOMMANDS = [_register_render, _register_robot, _register_camera, _register_plc]
