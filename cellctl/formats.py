@@ -371,6 +371,7 @@ class CameraModel:
         for key in ("modulation_hz", "unambiguous_range_m", "psf_sigma_px", "halo_sigma_px"):
             if data.get(key) is not None:
                 optional[key] = _number(data, key, source, positive=True)
+        _check_camera_physics(optional, width, height, source)
         if data.get("distance_error") is not None:
             optional["distance_error"] = distance_error_rows(data["distance_error"], source)
         if data.get("device") is not None:
@@ -414,6 +415,27 @@ def distance_error_rows(table: Any, source: Path | str) -> tuple[tuple[float, fl
     if np.any(np.abs(error) > 0.1) or np.any(sd < 0):
         raise FormatError(f"{where}: error_m must lie within 0.1 m and sd_m must not be negative")
     return tuple((float(d), float(e), float(u)) for d, e, u in zip(distance, error, sd, strict=True))
+
+
+# camera.json's optics and modulation a ToF camera can have (a value outside is a typo or a unit slip: a
+# psf_sigma_px of 50 moved every point 4 cm without a word): the lens model's core kernel (+-3 px taps)
+# holds a blur up to 1.5 px (a Helios core measures 0.3-0.9 px); the halo is wider than 2 px and at most
+# the image's diagonal; a modulation of 1 to 500 MHz (a Helios runs 15-100 MHz), a range of 0.1 to 1000 m
+CAMERA_PHYSICS = {
+    "psf_sigma_px": (0.0, 1.5, "px (the lens core's blur; a Helios measures 0.3-0.9)"),
+    "modulation_hz": (1e6, 5e8, "Hz (1 to 500 MHz; a Helios runs 15-100 MHz)"),
+    "unambiguous_range_m": (0.1, 1000.0, "m (the distance the phase folds at)"),
+}
+
+
+def _check_camera_physics(optional: dict[str, Any], width: int, height: int, source: Path) -> None:
+    """camera.json's psf_sigma_px, halo_sigma_px, modulation_hz and unambiguous_range_m within what a ToF
+    camera can have (CAMERA_PHYSICS; the halo from 2 px to the image's diagonal)."""
+    bounds = {**CAMERA_PHYSICS, "halo_sigma_px": (2.0, math.hypot(width, height), "px (2 px to the image's diagonal)")}
+    for key, (low, high, unit) in bounds.items():
+        value = optional.get(key)
+        if value is not None and not low <= value <= high:
+            raise FormatError(f"{source}: field '{key}' must be {low:g} to {high:g} {unit}, got {value:g}")
 
 
 def _check_intrinsics(intrinsics: dict[str, float], width: int, height: int, source: Path) -> None:
@@ -519,6 +541,13 @@ def read_capture(folder: str | Path) -> Capture:
         )
     depth_m = raw.astype(np.float32) / np.float32(camera.depth_scale)
     depth_m[raw == 0] = np.nan
+    farthest = float(raw.max()) / camera.depth_scale
+    if camera.unambiguous_range_m is not None and farthest > 1.02 * camera.unambiguous_range_m + 0.02:
+        # z along the axis is at most the ray's length, which folds below the unambiguous range
+        raise FormatError(
+            f"{folder / 'camera.json'}: field 'unambiguous_range_m' is {camera.unambiguous_range_m:g} m but "
+            f"depth.png holds depths to {farthest:.3g} m (a camera reports none beyond its range)"
+        )
     intensity = None
     if (folder / "intensity.png").exists():
         intensity = read_image(folder / "intensity.png", "intensity image")

@@ -42,3 +42,45 @@ def test_a_utf16_or_deeply_nested_json_file_is_one_line(capsys, capture):
     camera.write_text(text)  # as it was: read as before
     assert json.loads(camera.read_text())["width"] == 640
     assert run_cli(capsys, "extract", str(capture), "--pitch", "0.05")[0] == 0
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "expected"),
+    [
+        ("psf_sigma_px", 50, "field 'psf_sigma_px' must be 0 to 1.5 px (the lens core's blur"),  # was 4 cm off
+        ("psf_sigma_px", 2.0, "field 'psf_sigma_px' must be 0 to 1.5 px"),  # was 2.5 cm off
+        ("halo_sigma_px", 1.0, "field 'halo_sigma_px' must be 2 to 800 px (2 px to the image's diagonal), got 1"),
+        ("halo_sigma_px", 5000, "field 'halo_sigma_px' must be 2 to 800 px"),
+        ("modulation_hz", 1e12, "field 'modulation_hz' must be 1e+06 to 5e+08 Hz (1 to 500 MHz"),
+        ("modulation_hz", 1e3, "field 'modulation_hz' must be 1e+06 to 5e+08 Hz"),
+        ("unambiguous_range_m", 0.01, "field 'unambiguous_range_m' must be 0.1 to 1000 m"),
+    ],
+)
+def test_camera_optics_no_tof_camera_has_are_refused(capsys, capture, key, value, expected):
+    camera = capture / "camera.json"
+    data = json.loads(camera.read_text())
+    data.update({"psf_sigma_px": 0.5, "halo_sigma_px": 20.0, "modulation_hz": 25e6, "stray_share": 0.02})
+    camera.write_text(json.dumps(data))
+    assert run_cli(capsys, "extract", str(capture), "--pitch", "0.05", "--bar-diameter", "0.004")[0] == 0
+    data[key] = value
+    camera.write_text(json.dumps(data))
+    code, line = run_cli(capsys, "extract", str(capture), "--pitch", "0.05", "--bar-diameter", "0.004")
+    assert code == 2 and line.startswith(f"cellctl extract: {camera}: {expected}"), line
+
+
+def test_a_range_shorter_than_the_depths_is_refused(capsys, capture):
+    # capture_planar's depths reach 2.71 m (its wall): a 0.1-0.5 m range contradicts depth.png (0.1: was 60 of 154
+    # points, exit 0)
+    camera = capture / "camera.json"
+    data = json.loads(camera.read_text())
+    data["unambiguous_range_m"] = 0.5
+    camera.write_text(json.dumps(data))
+    code, line = run_cli(capsys, "extract", str(capture), "--pitch", "0.05")
+    assert code == 2
+    assert line.startswith(
+        f"cellctl extract: {camera}: field 'unambiguous_range_m' is 0.5 m but depth.png holds depths to "
+    )
+    data["unambiguous_range_m"] = 2.75  # a range that holds them
+    camera.write_text(json.dumps(data))
+    assert run_cli(capsys, "extract", str(capture), "--pitch", "0.05")[0] == 0
+

@@ -5,8 +5,9 @@ cellctl extract CAPTURE... [--pitch M] [--method robust|paper] [--bar-diameter M
   -> {capture_name: [[x, y, z], ...]}: grid points in the camera frame, metres, on the front surface
      of the mesh at each crossing (--point mid: on its mid-surface, where the two layers of bars
      touch). The robust method undoes the lens's mixing with the optics in each capture's
-     camera.json (psf_sigma_px, stray_share, halo_sigma_px: `cellctl optics` measures them; a lens
-     without them: 0.5 px, no stray light) and the capture's intensity image. --stray-share
+     camera.json (stray_share, halo_sigma_px and, with --bar-diameter only, psf_sigma_px: `cellctl
+     optics` measures them; a lens without them: 0.5 px, no stray light) and the capture's
+     intensity image. --stray-share
      overrides camera.json's stray share (0: off). --sigma OUT: each point's standard uncertainty
      per camera axis, {capture_name: [[sx, sy, sz], ...]} in the points' order (m; an empty list
      where the method gives none). Progress goes to stderr; the JSON to OUT or else stdout.
