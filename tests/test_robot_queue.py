@@ -8,7 +8,7 @@ import socket
 
 import numpy as np
 import pytest
-from test_daemon import wait_until
+from harness import wait_until
 
 from cellctl.geometry import make_transform, rotvec_to_matrix
 from drivers.robot import path_motion, protocol

@@ -4,7 +4,7 @@ against the daemon's Modbus server over loopback."""
 from __future__ import annotations
 
 import pytest
-from test_plc_server import wait_for
+from harness import wait_until
 
 from drivers.plc import registers
 from drivers.plc.server import ModbusPlcServer
@@ -21,12 +21,12 @@ def test_the_plc_twins_pump_reports_ready_once_primed_and_can_stop(server):
 
     with PlcTwin("127.0.0.1", server.address[1], heartbeat_period_s=0.05, pump_prime_s=1.0) as plc:
         assert server.holding_registers()[registers.PUMP_READY] == 0  # priming
-        wait_for(lambda: server.holding_registers()[registers.PUMP_READY] == 1)
+        wait_until(lambda: server.holding_registers()[registers.PUMP_READY] == 1)
         assert plc.pump_ready
         plc.set_pump_ready(False)  # the pump stops: written at once, and kept so by the heartbeat
         assert server.holding_registers()[registers.PUMP_READY] == 0
         beat = server.plc_heartbeat()
-        wait_for(lambda: server.plc_heartbeat() != beat)
+        wait_until(lambda: server.plc_heartbeat() != beat)
         assert server.holding_registers()[registers.PUMP_READY] == 0
     with pytest.raises(ValueError, match="pump_prime_s must be a finite number of seconds >= 0, got -1"):
         PlcTwin("127.0.0.1", server.address[1], pump_prime_s=-1)
