@@ -480,6 +480,18 @@ def read_tcp(data: Any, source: Path, where: str = "tcp") -> NDArray[np.float64]
     return pose_from_robtarget(pos_mm, quat)
 
 
+METRES_AS_MM_M = 0.05  # every flange within this of the robot's base origin: pos_mm was written in metres
+
+
+def metres_as_millimetres(tcps_in_base: list[NDArray[Any]]) -> float | None:
+    """The farthest flange's distance from the robot's base origin (m) when every one of the poses lies
+    within METRES_AS_MM_M of it, where no flange can be (pos_mm written in metres); else None."""
+    if not tcps_in_base:
+        return None
+    farthest = max(float(np.linalg.norm(np.asarray(tcp)[:3, 3])) for tcp in tcps_in_base)
+    return farthest if farthest < METRES_AS_MM_M else None
+
+
 def tcp_to_dict(tcp_in_base: NDArray[Any]) -> dict[str, list[float]]:
     pos_mm, quat = robtarget_from_pose(tcp_in_base)
     return {"pos_mm": pos_mm, "quat_wxyz": quat}

@@ -84,3 +84,21 @@ def test_a_range_shorter_than_the_depths_is_refused(capsys, capture):
     camera.write_text(json.dumps(data))
     assert run_cli(capsys, "extract", str(capture), "--pitch", "0.05")[0] == 0
 
+
+def test_a_session_whose_poses_are_in_metres_is_refused(capsys, tmp_path, fixtures_dir):
+    # pos_mm / 1000: calibrate refused it, reconstruct fused 4 views at the base origin into 242 points and a
+    # Poisson surface of 0.57 m2 (exit 0)
+    session = tmp_path / "session"
+    shutil.copytree(fixtures_dir / "session_small", session)
+    poses = sorted((session / "captures" / "scan").glob("*/pose.json"))
+    assert len(poses) == 4
+    for path in poses:
+        data = json.loads(path.read_text())
+        data["tcp"]["pos_mm"] = [v / 1000 for v in data["tcp"]["pos_mm"]]
+        path.write_text(json.dumps(data))
+    code, line = run_cli(capsys, "reconstruct", str(session))
+    assert code == 2
+    assert line.startswith(f"cellctl reconstruct: {poses[-1]}: every tcp pos_mm of step scan is within ")
+    assert line.endswith(
+        " mm of the robot's base origin, where no flange can be: pos_mm must be millimetres (it looks like metres)"
+    )

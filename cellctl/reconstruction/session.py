@@ -20,7 +20,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cellctl.errors import FormatError
-from cellctl.formats import Capture, read_capture, read_capture_pose, write_json, write_surface
+from cellctl.formats import (
+    Capture,
+    metres_as_millimetres,
+    read_capture,
+    read_capture_pose,
+    write_json,
+    write_surface,
+)
 from cellctl.reconstruction.fusion import FusedGrid, fuse_detections
 from cellctl.reconstruction.georeference import CameraMount, read_camera_mount
 
@@ -212,6 +219,7 @@ def _load_views(
     calibrations: dict[str, CameraMount] = {}
     names, views, origins, cameras = [], [], [], []
     sigmas: list[NDArray[Any] | None] = []
+    tcps: list[NDArray[Any]] = []
     no_depth: set[str] = set()
     for path in captures:
         if not (path / "pose.json").is_file():
@@ -244,6 +252,13 @@ def _load_views(
         cameras.append(camera_name)
         sigmas.append(sigma)
         log.debug("%s: %d grid points", names[-1], len(points_camera))
+        tcps.append(pose.tcp_in_base)
+    farthest = metres_as_millimetres(tcps)
+    if farthest is not None:
+        raise FormatError(
+            f"{captures[-1] / 'pose.json'}: every tcp pos_mm of step {step} is within {farthest * 1000:.1f} mm of the "
+            "robot's base origin, where no flange can be: pos_mm must be millimetres (it looks like metres)"
+        )
     return names, views, np.asarray(origins).reshape(-1, 3), cameras, sigmas, no_depth
 
 
