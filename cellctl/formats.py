@@ -183,13 +183,39 @@ def read_json(path: str | Path, what: str = "file") -> Any:
         raise FormatError(f"{path}: JSON nested too deeply (arrays or objects within each other)") from None
 
 
-def read_image(path: str | Path, what: str = "image") -> NDArray[Any]:
-    """Read an 8- or 16-bit PNG (or other OpenCV image) unchanged."""
+MAX_IMAGE_PIXELS = 64_000_000  # a decoded image's pixels: 4000 x 3000 is 12 M (OpenCV's own cap: 2^30)
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_size(path: Path) -> tuple[int, int] | None:
+    """A PNG's (width, height) from its IHDR chunk (its first 24 bytes: no decoding); None for another
+    kind of file or one too short to say."""
+    try:
+        with path.open("rb") as stream:
+            head = stream.read(24)
+    except OSError:
+        return None
+    if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def read_image(
+    path: str | Path, what: str = "image", size: tuple[int, int] | None = None, size_note: str = ""
+) -> NDArray[Any]:
+    """Read an 8- or 16-bit PNG (or other OpenCV image) unchanged. A PNG's size is checked from its
+    header before it is decoded (a few hundred kB can decode to gigabytes): at most MAX_IMAGE_PIXELS,
+    and (width, height) = size where given (size_note: what says so, for the message)."""
     import cv2
 
     path = Path(path)
     if not path.is_file():
         raise FormatError(f"{path}: missing {what}")
+    header = png_size(path)
+    if header is not None and size is not None and header != size:
+        raise FormatError(f"{path}: image is {header[0]}x{header[1]} but {size_note or 'expected'} {size[0]}x{size[1]}")
+    if header is not None and header[0] * header[1] > MAX_IMAGE_PIXELS:
+        raise FormatError(f"{path}: image is {header[0]}x{header[1]}, over {MAX_IMAGE_PIXELS:,} pixels ({what})")
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise FormatError(f"{path}: not a readable image ({what})")
@@ -541,7 +567,8 @@ def read_capture(folder: str | Path) -> Capture:
     if not folder.is_dir():
         raise FormatError(f"{folder}: not a capture folder (no such directory)")
     camera = read_camera(folder / "camera.json")
-    raw = read_image(folder / "depth.png", "depth image")
+    size = (camera.width, camera.height)
+    raw = read_image(folder / "depth.png", "depth image", size, "camera.json says")
     if raw.dtype != np.uint16 or raw.ndim != 2:
         raise FormatError(
             f"{folder / 'depth.png'}: depth must be a single-channel uint16 PNG, got {raw.dtype} with shape {raw.shape}"
@@ -562,7 +589,7 @@ def read_capture(folder: str | Path) -> Capture:
         )
     intensity = None
     if (folder / "intensity.png").exists():
-        intensity = read_image(folder / "intensity.png", "intensity image")
+        intensity = read_image(folder / "intensity.png", "intensity image", size, "camera.json says")
         if intensity.shape[:2] != raw.shape:
             raise FormatError(
                 f"{folder / 'intensity.png'}: image is {intensity.shape[1]}x{intensity.shape[0]}, "

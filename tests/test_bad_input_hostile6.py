@@ -102,3 +102,27 @@ def test_a_session_whose_poses_are_in_metres_is_refused(capsys, tmp_path, fixtur
     assert line.endswith(
         " mm of the robot's base origin, where no flange can be: pos_mm must be millimetres (it looks like metres)"
     )
+
+
+def _png_header(width: int, height: int) -> bytes:
+    """A PNG's signature and IHDR chunk (16-bit grey) with no image data: what the size check reads."""
+    import zlib
+
+    body = b"IHDR" + width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([16, 0, 0, 0, 0])
+    return b"\x89PNG\r\n\x1a\n" + (13).to_bytes(4, "big") + body + zlib.crc32(body).to_bytes(4, "big")
+
+
+def test_an_image_is_sized_from_its_header_before_it_is_decoded(capsys, capture):
+    # a 0.5 MB depth.png of 16000 x 16000 zeros decoded to 1 GB in 29 s before the size check refused it
+    from cellctl.errors import FormatError
+    from cellctl.formats import read_image
+
+    (capture / "depth.png").write_bytes(_png_header(16000, 16000))  # no data to decode: refused from the header
+    code, line = run_cli(capsys, "extract", str(capture))
+    assert (
+        code == 2
+        and line == f"cellctl extract: {capture / 'depth.png'}: image is 16000x16000 but camera.json says 640x480"
+    )
+    (capture / "big.png").write_bytes(_png_header(9000, 9000))
+    with pytest.raises(FormatError, match=r"big.png: image is 9000x9000, over 64,000,000 pixels \(calibration image\)"):
+        read_image(capture / "big.png", "calibration image")
