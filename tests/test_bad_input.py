@@ -371,14 +371,19 @@ def test_calibrate_refuses_a_camera_a_metre_off_the_flange_from_a_square_ten_tim
     out = tmp_path / "result.json"
     code, line = run_cli(capsys, "calibrate", str(dataset), *mode, "--json", str(out))
     assert code == 2
-    prefix = f"cellctl calibrate: {dataset}: the calibration puts the camera "
-    assert line.startswith(prefix)
-    # ten times the true 0.1-0.13 m (the scale is the board's), as far as the scaled-up noise lets it land
-    assert 0.9 < float(line[len(prefix) :].split(" ", 1)[0]) < 1.4
-    assert line.endswith(
-        " m from the flange (camera_in_tcp), more than --max-offset 0.5 m: check target.json's size (0.0065 m) "
-        "against the printed board and that poses.json's pos_mm are millimetres; nothing written"
-    )
+    if mode == ["--fixed-intrinsics"]:  # refined: the robot's translations give the board's size (hostile6 F5)
+        prefix = f"cellctl calibrate: {dataset / 'target.json'}: square_m 0.0065 m disagrees with the robot's "
+        assert line.startswith(prefix), line
+        assert 0.06 < float(line.split("features ")[1].split(" m apart")[0]) < 0.07, line
+    else:
+        prefix = f"cellctl calibrate: {dataset}: the calibration puts the camera "
+        assert line.startswith(prefix)
+        # ten times the true 0.1-0.13 m (the scale is the board's), as far as the scaled-up noise lets it land
+        assert 0.9 < float(line[len(prefix) :].split(" ", 1)[0]) < 1.4
+        assert line.endswith(
+            " m from the flange (camera_in_tcp), more than --max-offset 0.5 m: check target.json's size (0.0065 m) "
+            "against the printed board and that poses.json's pos_mm are millimetres; nothing written"
+        )
     assert not out.exists()
     # the true square: the camera sits 0.15 m off the flange, and the result is written
     edit_json(dataset / "target.json", lambda data: data.update(square_m=0.065))
@@ -482,3 +487,26 @@ def test_calibrate_names_the_poses_entry_outside_the_arms_reach(capsys, tmp_path
         f"cellctl calibrate: {dataset}: robot model irb4600: poses.json field 'poses[3].tcp' ({image}): "
         "the reported flange pose is outside the IRB 4600's reach"
     )
+
+
+# ---------------------------------------------------------------- bar diameter (hostile6 F13)
+
+
+@pytest.mark.parametrize("diameter", ["0.0016", "0.008"])
+def test_extract_refuses_a_bar_diameter_the_bars_do_not_measure(capsys, fixtures_dir, diameter):
+    # capture_planar's bars are 4 mm (truth/capture_planar.json); 8 mm moved every point +24 mm, exit 0
+    capture = fixtures_dir / "capture_planar"
+    code, line = run_cli(capsys, "extract", str(capture), "--pitch", "0.05", "--bar-diameter", diameter)
+    assert code == 2
+    assert line.startswith(
+        f"cellctl extract: {capture}: bar diameter {float(diameter) * 1000:.1f} mm (--bar-diameter / "
+        "mesh.bar_diameter_m) but the bars measure 5.1 mm wide (median of "
+    )
+    assert line.endswith("check the diameter (a radius, or a nominal size?)")
+
+
+def test_extract_takes_the_true_bar_diameter(capsys, fixtures_dir, tmp_path):
+    out = tmp_path / "points.json"
+    args = ("extract", str(fixtures_dir / "capture_planar"), "--pitch", "0.05", "--bar-diameter", "0.004")
+    assert run_cli(capsys, *args, "--json", str(out))[0] == 0
+    assert len(json.loads(out.read_text())["capture_planar"]) == 154

@@ -69,16 +69,19 @@ def run(args: argparse.Namespace) -> int:
         if index == 0 and args.method == "robust":  # after the first read: a user's mistake stays the only line
             print(f"stray light share: {_stray_note(args.stray_share, args.captures)}", file=sys.stderr)
         started = time.perf_counter()
-        grid = extract_grid_points(
-            capture.depth_m,
-            capture.camera,
-            args.pitch,
-            args.method,
-            args.bar_diameter,
-            capture.intensity,
-            args.point,
-            args.stray_share,  # None: the capture's camera.json
-        )
+        try:
+            grid = extract_grid_points(
+                capture.depth_m,
+                capture.camera,
+                args.pitch,
+                args.method,
+                args.bar_diameter,
+                capture.intensity,
+                args.point,
+                args.stray_share,  # None: the capture's camera.json
+            )
+        except FormatError as error:  # the inputs were read: what the method refuses is this capture's
+            raise FormatError(f"{folder}: {error}") from None
         elapsed_ms = 1000 * (time.perf_counter() - started)
         result[capture.name] = [[round(float(v), 6) for v in point] for point in grid.points_m]
         sigmas[capture.name] = [] if grid.sigma_m is None else [[round(float(v), 6) for v in s] for s in grid.sigma_m]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -14,6 +15,11 @@ from cellctl.perception.depth import corrected_depth
 
 METHODS = ("robust", "paper")
 POINTS = ("front", "mid")
+# A given bar diameter against the measured width (check_bar_diameter): at most BAR_WIDER times it, at
+# least 1 / BAR_NARROWER of it, where at least BAR_CHECK_WIDTHS crossing widths were fitted.
+BAR_WIDER = 1.25
+BAR_NARROWER = 2.2
+BAR_CHECK_WIDTHS = 20
 
 
 def resolve_stray_share(stray_share: float | None, camera: CameraModel) -> float:
@@ -81,6 +87,8 @@ def extract_grid_points(
         from cellctl.perception.robust import extract_robust
 
         grid = extract_robust(depth, camera, pitch_m, bar_diameter_m, intensity, Lens.of_camera(camera, stray_share))
+        if bar_diameter_m is not None:
+            check_bar_diameter(bar_diameter_m, grid.diagnostics)
     if point == "mid" and len(grid):
         from cellctl.perception.robust import local_normals
 
@@ -89,3 +97,20 @@ def extract_grid_points(
         grid.points_m = grid.points_m - diameter * normals
         grid.diagnostics["point"] = "mid"
     return grid
+
+
+def check_bar_diameter(bar_diameter_m: float, diagnostics: dict[str, Any]) -> None:
+    """The given bar diameter against the width the bars measure (robust.apparent_bar_m): blur and mixed
+    pixels widen a bar, never narrow it (4 mm bars read 4.1-5.1 mm in the demo's and the tests' captures,
+    0.4-1.1 m), so a diameter over BAR_WIDER times the measured width, or under it by BAR_NARROWER, is a
+    wrong one (hostile6 F13: 8 mm for 4 mm bars moved every point 24 mm): FormatError naming it."""
+    apparent, count = diagnostics.get("bar_apparent_m", math.nan), diagnostics.get("bar_widths", 0)
+    if count < BAR_CHECK_WIDTHS or not math.isfinite(apparent):
+        return
+    if bar_diameter_m > BAR_WIDER * apparent or bar_diameter_m < apparent / BAR_NARROWER:
+        raise FormatError(
+            f"bar diameter {bar_diameter_m * 1000:.1f} mm (--bar-diameter / mesh.bar_diameter_m) but the bars "
+            f"measure {apparent * 1000:.1f} mm wide (median of {count} crossing widths; blur widens a bar, so "
+            f"its diameter is {1 / BAR_NARROWER:.2f} to {BAR_WIDER:g} times that): check the diameter "
+            "(a radius, or a nominal size?)"
+        )

@@ -453,6 +453,7 @@ def extract_robust(
     crossings = all_crossings.fitted()
     local_z = scale.z_m / ratio[all_crossings.ok]
     bar_m = bar_size_m(crossings.first.widths_px, local_z, focal, bar_diameter_m, pitch_m, scale)
+    apparent_m, widths = apparent_bar_m(crossings.first.widths_px, local_z, focal)
     seen = seen_crossings(
         depth_m, intensity, evidence, crossings, bar_m * focal / local_z, camera, lens, bar_m, bar_diameter_m
     )
@@ -468,6 +469,8 @@ def extract_robust(
         "z_mesh_m": scale.z_m,
         "candidates": len(candidates),
         "bar_m": bar_m,
+        "bar_apparent_m": apparent_m,  # the fitted crossings' median width (NaN without one)
+        "bar_widths": widths,  # how many widths that median is of
     }
     if len(points_m) == 0:
         result.reason = "no bar crossing passed the pitch check"
@@ -611,10 +614,16 @@ def bar_size_m(
     pixels and blur widen it, so it is an upper bound), else ASSUMED_BAR_TO_PITCH of the pitch."""
     if bar_diameter_m:
         return bar_diameter_m
-    widths_m = widths_px * local_z[:, None] / focal
-    apparent = np.median(widths_m[np.isfinite(widths_m)]) if np.isfinite(widths_m).any() else np.nan
+    apparent, _ = apparent_bar_m(widths_px, local_z, focal)
     fallback = ASSUMED_BAR_TO_PITCH * (pitch_m or scale.pitch_px * scale.z_m / focal)
-    return float(apparent) if np.isfinite(apparent) else fallback
+    return apparent if np.isfinite(apparent) else fallback
+
+
+def apparent_bar_m(widths_px: NDArray[np.float64], local_z: NDArray[np.float64], focal: float) -> tuple[float, int]:
+    """The fitted crossings' median apparent bar width (m; NaN without one) and how many widths it is of."""
+    widths_m = widths_px * local_z[:, None] / focal
+    finite = widths_m[np.isfinite(widths_m)]
+    return (float(np.median(finite)) if len(finite) else math.nan), len(finite)
 
 
 def seen_crossings(
