@@ -48,12 +48,19 @@ def test_the_real_set_calibrates_within_the_source_bar_with_a_sigma_that_covers_
 
 
 def test_the_data_say_the_dots_are_25_4_mm_apart_not_the_printed_20_mm(real, result):
-    """At 20 mm the robot's translations and the views' disagree: PnP difference and robot sigma grow."""
+    """At 20 mm the robot's translations and the views' disagree in scale by a quarter: refused in one
+    line naming target.json's spacing_m and the spacing the robot's translations give (hostile6 F5: it
+    calibrated with exit 0, the camera 165 mm off); at 25.4 mm they agree within 3 %."""
+    from cellctl.calibration.handeye import observe, robot_scale
+    from cellctl.errors import CalibrationError
+
+    scale, sd = robot_scale(observe(real)[0], result)
+    assert abs(scale - 1.0) < 0.03 and sd < 0.03, (scale, sd)
     target = dataclasses.replace(real.target, square_m=0.020)
-    printed = calibrate(dataclasses.replace(real, target=target))
-    configured = result.to_json()["pnp_difference"]["mean_position_mm"]
-    assert printed.to_json()["pnp_difference"]["mean_position_mm"] > 3 * configured
-    assert printed.noise["robot_mm"] > 1.5 * result.noise["robot_mm"]
+    with pytest.raises(CalibrationError, match=r"target.json: spacing_m 0.02 m disagrees with the robot") as raised:
+        calibrate(dataclasses.replace(real, target=target))
+    said = float(str(raised.value).split("features ")[1].split(" m apart")[0])
+    assert 0.024 < said < 0.027, raised.value
 
 
 def test_cellctl_calibrate_reports_the_noise_and_the_intrinsics_of_the_real_set(fixtures_dir, tmp_path, capsys):

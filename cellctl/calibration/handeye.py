@@ -74,6 +74,11 @@ INTRINSICS_OFF_K = 3.0
 # A view the adjustment keeps fewer than this share of the corners of is a gross error (a wrong or
 # swapped robot pose): the robust pass zeroes its weight, so its RMS and pose correction look harmless.
 MIN_KEPT_SHARE = 0.5
+# The views' PnP translations and the robot's disagree in scale by more than this (and 3 of the factor's
+# sd): target.json's size is not the printed one. A focal length 0.5 % off moves the factor by no more;
+# the real circle-grid set, whose poses are off by centimetres, reads -2 % eye-in-hand, -6 % as its
+# eye-to-hand disguise (tests/test_eye_to_hand_real.py); its printed 20 mm for 25.4 reads +24 %.
+SCALE_DISAGREE = 0.10
 # Every flange within this of the base origin (inside the robot's foot): poses.json's pos_mm holds metres.
 METRES_AS_MM = 0.05
 INTRINSICS_PRIOR = {"focal": 0.005, "centre": 0.005, "k1": 0.02, "k2": 0.01}
@@ -795,5 +800,53 @@ def calibrate(
         robot_accuracy=robot_accuracy,
         intrinsics_prior=intrinsics_prior,
     )
+    if refine:
+        _require_the_robots_scale(dataset, observations, result)
     result.compute_s = time.perf_counter() - started
     return result
+
+
+def robot_scale(observations: list[ViewObservation], result: CalibrationResult) -> tuple[float, float]:
+    """The factor the views' PnP translations need to agree with the robot's (metric) translations:
+    least squares over every used view of the rigid chain's translation with the calibration's
+    rotations, the two transforms' translations and the factor unknown (eye-in-hand target_in_base =
+    F_i X T_i, eye-to-hand camera_in_base = F_i Z T_i^-1). About 1 when target.json's size is the
+    printed one; a wrong size scales every PnP translation by the ratio (a focal length 0.5 % off moves
+    it by no more; PnP with the adjusted intrinsics), and its standard deviation from the fit's residuals."""
+    used = {v["image"] for v in result.views}
+    rows, rhs = [], []
+    for o in observations:
+        if o.image not in used:
+            continue
+        rotation_f, position_f = o.tcp_in_base[:3, :3], o.tcp_in_base[:3, 3]
+        target_in_camera = o.target_in_camera if result.camera is None else pnp(o.detection, result.camera)[0]
+        t = target_in_camera[:3, 3]
+        if result.mount == "eye_in_hand":  # p_Y - R_F p_X - s R_F R_X t = p_F
+            scaled = -rotation_f @ result.camera_transform[:3, :3] @ t
+        else:  # p_C - R_F p_Z + s R_F R_Z R_T^T t = p_F
+            scaled = rotation_f @ result.target_transform[:3, :3] @ target_in_camera[:3, :3].T @ t
+        rows.append(np.column_stack([np.eye(3), -rotation_f, scaled]))
+        rhs.append(position_f)
+    design, observed = np.vstack(rows), np.concatenate(rhs)
+    solution = np.linalg.lstsq(design, observed, rcond=None)[0]
+    residual = design @ solution - observed
+    variance = float(residual @ residual) / max(1, len(observed) - 7)
+    sd = float(np.sqrt(variance * np.linalg.inv(design.T @ design)[6, 6]))
+    return float(solution[6]), sd
+
+
+def _require_the_robots_scale(
+    dataset: CalibrationDataset, observations: list[ViewObservation], result: CalibrationResult
+) -> None:
+    """target.json's size against the robot's translations (hostile6 F5: spacing_m 0.020 for the
+    printed 0.0254 calibrated with exit 0, the camera 165 mm off)."""
+    scale, sd = robot_scale(observations, result)
+    if abs(scale - 1.0) <= max(SCALE_DISAGREE, 3.0 * sd):
+        return
+    field_name = "spacing_m" if dataset.target.kind.startswith("circle_grid") else "square_m"
+    size = dataset.target.square_m
+    raise CalibrationError(
+        f"{dataset.folder / 'target.json'}: {field_name} {size:g} m disagrees with the robot's translations, "
+        f"which put the target's features {size * scale:.4g} m apart ({(scale - 1) * 100:+.0f} % +- {sd * 100:.0f}): "
+        "check the printed target's size (a print scaled by the printer?) and that poses.json's pos_mm are millimetres"
+    )
