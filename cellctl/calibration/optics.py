@@ -20,7 +20,9 @@ The lens model is cellctl.perception.lens's: P = (1 - s) K * S + s H * S. Two me
    corners' hull alone holds the inner squares, 1-2 squares from the light behind the board, which
    a 10 px halo hardly reaches: its share read 40 % strong, its width 8 px), and each pixel's own
    light is left out of its halo image (self_weight: its noise would correlate with the residual's
-   and read as a share, the more the narrower the halo). stray_by_profile: the widths weighted by the residual's
+   and read as a share, the more the narrower the halo). With a distance error measured, the fits
+   run again on the depth less it (a wiggle of short period, 0.31 m at 120 MHz, is no plane: it
+   read as stray light). stray_by_profile: the widths weighted by the residual's
    profile likelihood (each capture's residual in units of its own best fit's variance, summed; a
    flat prior over the grid, about even in log width), the share at a width the captures'
    inverse-variance mean, the share and log width marginalised over the widths; the share's sd the
@@ -33,6 +35,7 @@ standard errors. measure_optics(captures, target) -> OpticsEstimate.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -48,7 +51,7 @@ from scipy.stats import t as student_t
 from cellctl.errors import CalibrationError
 from cellctl.formats import DISTANCE_ERROR_KEYS, CameraModel, Capture, TargetSpec
 from cellctl.perception.common import pixels_to_rays
-from cellctl.perception.depth import halo_shift_m, inverse_cosine_image, mixing_range_m
+from cellctl.perception.depth import corrected_depth, halo_shift_m, inverse_cosine_image, mixing_range_m
 from cellctl.perception.lens import edge_spread, halo
 
 log = logging.getLogger(__name__)
@@ -669,13 +672,38 @@ def measure_optics(captures: list[Capture], target: TargetSpec) -> OpticsEstimat
         log.warning("%s: left out of the optics", problem)
     captures = used
     stray = stray_by_profile(tables)
+
+    def distance_errors(estimate: StrayEstimate) -> list[dict[int, tuple[float, float, int]]]:
+        return [
+            capture_distance_errors(capture, grid, target, estimate.share, estimate.halo_sigma_px)
+            for capture, grid in zip(captures, grids, strict=True)
+        ]
+
+    errors_per_capture = distance_errors(stray)
+    table = distance_error_table(errors_per_capture)
+    if table is not None:
+        # the stray fit again on the depth less the distance error just measured: a wiggle whose period
+        # is short against the board's depth span (0.31 m at 120 MHz) is no plane and read as stray
+        # light (the demo twin's 3 % in 40 px: 3.82 +- 0.23 % in 35 px, now 2.97 +- 0.13 in 39)
+        tables = [
+            stray_fits(
+                dataclasses.replace(
+                    capture,
+                    depth_m=corrected_depth(
+                        np.asarray(capture.depth_m, np.float32),
+                        dataclasses.replace(capture.camera, distance_error=table),
+                    ),
+                ),
+                grid,
+            )
+            for capture, grid in zip(captures, grids, strict=True)
+        ]
+        stray = stray_by_profile(tables)
+        errors_per_capture = distance_errors(stray)
+        table = distance_error_table(errors_per_capture)
     share, share_sd, halo_px = stray.share, stray.share_sd, stray.halo_sigma_px
     shares = np.array([fits[stray.mode].share for fits in tables])
     n = len(captures)
-    errors_per_capture = [
-        capture_distance_errors(capture, grid, target, share, halo_px)
-        for capture, grid in zip(captures, grids, strict=True)
-    ]
     psf_values = np.array([s for s, _ in sigmas])
     psf_sd = max(float(np.std(psf_values)) / math.sqrt(n), float(np.sqrt(np.mean([e**2 for _, e in sigmas]) / n)))
     for record, value in zip(per_capture, shares, strict=True):
@@ -687,5 +715,5 @@ def measure_optics(captures: list[Capture], target: TargetSpec) -> OpticsEstimat
         share_sd,
         halo_px,
         per_capture,
-        distance_error_table(errors_per_capture),
+        table,
     )
