@@ -126,3 +126,17 @@ def test_an_image_is_sized_from_its_header_before_it_is_decoded(capsys, capture)
     (capture / "big.png").write_bytes(_png_header(9000, 9000))
     with pytest.raises(FormatError, match=r"big.png: image is 9000x9000, over 64,000,000 pixels \(calibration image\)"):
         read_image(capture / "big.png", "calibration image")
+
+
+def test_a_pitch_the_views_do_not_show_is_refused(capsys, tmp_path, fixtures_dir):
+    # session_small's mesh is 0.08 m: --pitch 0.5 fused 8 stray points into a 0.36 m2 surface (0.517), exit 0
+    session = tmp_path / "session"
+    shutil.copytree(fixtures_dir / "session_small", session)
+    code, line = run_cli(capsys, "reconstruct", str(session), "--pitch", "0.5")
+    assert code == 2
+    assert line.startswith(
+        f"cellctl reconstruct: {session / 'captures' / 'scan'}: the mesh pitch given, 0.5 m (--pitch or the "
+        "config's mesh.pitch_m), is not the pitch the views show: 0.079"
+    )
+    assert run_cli(capsys, "reconstruct", str(session), "--pitch", "0.085", "--json", str(tmp_path / "r.json"))[0] == 0
+    assert len(json.loads((tmp_path / "r.json").read_text())["grid_points_m"]) == 99  # within 10 %: as before

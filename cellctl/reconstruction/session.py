@@ -147,6 +147,8 @@ def reconstruct_session(
     timings: dict[str, float] = {}
     started = time.perf_counter()
     extract = extract or partial(capture_grid, bar_diameter_m=bar_diameter_m)
+    if pitch_m is not None:
+        _check_pitch(session / "captures" / step, pitch_m, extract, set(points_by_capture or ()))
     names, views, origins, cameras, sigmas, no_depth = _load_views(session, step, pitch_m, extract, points_by_capture)
     timings["extract_s"] = time.perf_counter() - started
 
@@ -200,6 +202,41 @@ def reconstruct_session(
         timings_s=timings,
         warnings=warnings,
     )
+
+
+PITCH_TOLERANCE = 0.1  # the views' own pitch may differ from the design pitch by this share at most
+PITCH_VIEWS = 3  # views whose own pitch is estimated (the median is compared)
+
+
+def _check_pitch(folder: Path, pitch_m: float, extract: Extractor, known: set[str]) -> None:
+    """The design pitch against the one the step's first views show (extracted with no pitch given: the
+    extractor's estimate, the median of up to PITCH_VIEWS): a pitch 6x off gave a few stray points and a
+    wrong area without a word. Views that estimate none (no mesh: an as-built scan) are not judged, nor
+    the known ones (points_by_capture: their depth images are not decoded)."""
+    estimates: list[float] = []
+    seen: list[str] = []
+    for path in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        if len(estimates) == PITCH_VIEWS:
+            break
+        if path.name in known:
+            continue
+        try:
+            found = extract(read_capture(path), None)
+        except FormatError:
+            continue  # _load_views names what is wrong with it
+        own = getattr(found, "pitch_m", None)
+        if own is not None and getattr(found, "pitch_estimated", False) and np.isfinite(own):
+            estimates.append(float(own))
+            seen.append(path.name)
+    if not estimates:
+        return
+    own_pitch = float(np.median(estimates))
+    if abs(own_pitch / pitch_m - 1.0) > PITCH_TOLERANCE:
+        raise FormatError(
+            f"{folder}: the mesh pitch given, {pitch_m:g} m (--pitch or the config's mesh.pitch_m), is not the "
+            f"pitch the views show: {own_pitch:.4g} m between crossings (views {', '.join(seen)}; more than "
+            f"{PITCH_TOLERANCE:.0%} apart)"
+        )
 
 
 def _load_views(
