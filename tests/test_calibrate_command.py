@@ -267,9 +267,14 @@ def test_checkerboard_corner_order_is_canonical_whatever_the_detector_returns(fi
 
 def test_robot_sigma_that_is_not_a_positive_number_is_refused(fixtures_dir, capsys):
     dataset = str(fixtures_dir / "calib_eye_in_hand")
-    for sigma in (["0", "1"], ["nan", "1"], ["1", "inf"]):
+    for sigma in (["0", "1"], ["nan", "1"], ["1", "inf"], ["1e9", "1"]):
         _fails_with(["calibrate", dataset, "--robot-sigma", *sigma], capsys, "--robot-sigma")
-    for accuracy in (["-1", "0"], ["0", "nan"]):
+    for accuracy in (
+        ["-1", "0"],
+        ["0", "nan"],
+        ["1e9", "1"],
+        ["1", "51"],
+    ):  # 1e9: wrote a sigma of 1e6 m (hostile6 F14)
         _fails_with(["calibrate", dataset, "--robot-accuracy", *accuracy], capsys, "--robot-accuracy")
 
 

@@ -138,6 +138,9 @@ def _emit(payload: dict[str, Any], out: str | None) -> None:
     emit_json(payload, out, indent=1)
 
 
+ROBOT_ERROR_MAX = 50.0  # --robot-sigma and --robot-accuracy: mm and mrad at most
+
+
 def _calibrate(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -145,13 +148,19 @@ def _calibrate(args: argparse.Namespace) -> int:
     from cellctl.errors import CalibrationError, CellctlError
     from cellctl.formats import read_calibration_dataset
 
+    # an industrial arm's pose error is well under ROBOT_ERROR_MAX mm / mrad (an IRB 4600: 0.05 repeatable,
+    # 0.3-1 absolute): 1e9 wrote a sigma of 1e6 m
     sigma_mm, sigma_mrad = args.robot_sigma
-    if not (0 < sigma_mm < np.inf and 0 < sigma_mrad < np.inf):
-        raise CellctlError(f"--robot-sigma must be two positive numbers (mm, mrad), got {sigma_mm:g} {sigma_mrad:g}")
-    accuracy_mm, accuracy_mrad = args.robot_accuracy
-    if not (0 <= accuracy_mm < np.inf and 0 <= accuracy_mrad < np.inf):
+    if not (0 < sigma_mm <= ROBOT_ERROR_MAX and 0 < sigma_mrad <= ROBOT_ERROR_MAX):
         raise CellctlError(
-            f"--robot-accuracy must be two numbers >= 0 (mm, mrad), got {accuracy_mm:g} {accuracy_mrad:g}"
+            f"--robot-sigma must be two numbers above 0 and at most {ROBOT_ERROR_MAX:g} (mm, mrad), "
+            f"got {sigma_mm:g} {sigma_mrad:g}"
+        )
+    accuracy_mm, accuracy_mrad = args.robot_accuracy
+    if not (0 <= accuracy_mm <= ROBOT_ERROR_MAX and 0 <= accuracy_mrad <= ROBOT_ERROR_MAX):
+        raise CellctlError(
+            f"--robot-accuracy must be two numbers from 0 to {ROBOT_ERROR_MAX:g} (mm, mrad), "
+            f"got {accuracy_mm:g} {accuracy_mrad:g}"
         )
     if not 0 < args.max_offset <= 5:
         raise CellctlError(
