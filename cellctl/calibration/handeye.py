@@ -46,7 +46,7 @@ from cellctl.calibration.refine import Adjustment, Corners, adjust, intrinsic_va
 from cellctl.calibration.robot_error import RobotKinematics, check_dataset_joints
 from cellctl.calibration.targets import Detection, DetectionFailure, detect_target, symmetry_warning
 from cellctl.errors import CalibrationError
-from cellctl.formats import CalibrationDataset, CameraModel
+from cellctl.formats import CalibrationDataset, CameraModel, metres_as_millimetres
 from cellctl.geometry import apply_transform, invert_transform, make_transform, skew
 from cellctl.kinematics import KinematicError
 
@@ -79,8 +79,6 @@ MIN_KEPT_SHARE = 0.5
 # the real circle-grid set, whose poses are off by centimetres, reads -2 % eye-in-hand, -6 % as its
 # eye-to-hand disguise (tests/test_eye_to_hand_real.py); its printed 20 mm for 25.4 reads +24 %.
 SCALE_DISAGREE = 0.10
-# Every flange within this of the base origin (inside the robot's foot): poses.json's pos_mm holds metres.
-METRES_AS_MM = 0.05
 INTRINSICS_PRIOR = {"focal": 0.005, "centre": 0.005, "k1": 0.02, "k2": 0.01}
 BROKEN_POSITION_M = 0.02  # closed-form solution that misses views by more than this is not used as a seed
 BROKEN_ANGLE_RAD = 0.02
@@ -459,12 +457,12 @@ def _require_distinct_views(dataset: CalibrationDataset, found: set[str] | None 
 
 
 def _require_millimetres(observations: list[ViewObservation]) -> None:
-    """A flange at the robot's base origin cannot be: every pose within METRES_AS_MM of it means
-    poses.json's pos_mm was written in metres."""
-    distances = [float(np.linalg.norm(o.tcp_in_base[:3, 3])) for o in observations]
-    if max(distances) < METRES_AS_MM:
+    """A flange at the robot's base origin cannot be: every pose within formats.METRES_AS_MM_M of it
+    means poses.json's pos_mm was written in metres (formats.metres_as_millimetres: reconstruct's rule too)."""
+    farthest = metres_as_millimetres([o.tcp_in_base for o in observations])
+    if farthest is not None:
         raise CalibrationError(
-            f"poses.json: every tcp pos_mm is within {max(distances) * 1000:.1f} mm of the robot's base origin, "
+            f"poses.json: every tcp pos_mm is within {farthest * 1000:.1f} mm of the robot's base origin, "
             "where no flange can be: pos_mm must be millimetres (it looks like metres)"
         )
 
