@@ -21,12 +21,12 @@ The lens model is cellctl.perception.lens's: P = (1 - s) K * S + s H * S. Two me
    a 10 px halo hardly reaches: its share read 40 % strong, its width 8 px), and each pixel's own
    light is left out of its halo image (self_weight: its noise would correlate with the residual's
    and read as a share, the more the narrower the halo). With a distance error measured, the fits
-   run again on the depth less it (a wiggle of short period, 0.31 m at 120 MHz, is no plane: it
-   read as stray light). stray_by_profile: the widths weighted by the residual's
-   profile likelihood (each capture's residual in units of its own best fit's variance, summed; a
-   flat prior over the grid, about even in log width), the share at a width the captures'
-   inverse-variance mean, the share and log width marginalised over the widths; the share's sd the
-   weighted within-width sd (widened by sqrt(Q / dof) where the captures disagree beyond their
+   run again on the depth less it where the mixing wavelength is short (REFIT_RANGE_M: a wiggle of
+   0.31 m period at 120 MHz is no plane: it read as stray light). stray_by_profile: the widths
+   weighted by the residual's profile likelihood (each capture's residual in units of its own best
+   fit's variance, summed; a flat prior over the grid, about even in log width), the share at a
+   width the captures' inverse-variance mean, the share and log width marginalised over the widths;
+   the share's sd the weighted within-width sd (widened by sqrt(Q / dof) where the captures disagree beyond their
    errors, and by the share's change across half a grid step) plus the widths' shares' spread.
 
 Uncertainties: psf from the spread between captures over sqrt(captures), at least the fits' own
@@ -71,6 +71,9 @@ HULL_MARGIN_PX = 3  # board pixels this far inside the corners' hull (clear of t
 # stray_fits' board pixels beyond the corners' hull: within this of the board's plane (the board stands
 # further than this before what lies behind it), connected to the hull
 OUTLINE_BAND_M = 0.03
+# measure_optics fits the stray share again on the depth less its distance error below this mixing
+# wavelength (c / 2f; a camera's wiggle repeats a few times per wavelength)
+REFIT_RANGE_M = 2.5
 PARTIAL_PATTERNS = ((7, 5), (6, 4), (5, 4), (4, 3))  # sub-grids tried when the whole board is not in view
 MIN_VALID_SHARE = 0.5  # a capture with valid depth on less of the board (inside the corners' hull) is left out
 MAX_SPACING_RATIO = 1.4  # ... kept where neighbouring spacings differ by less (evenly_spaced)
@@ -681,10 +684,13 @@ def measure_optics(captures: list[Capture], target: TargetSpec) -> OpticsEstimat
 
     errors_per_capture = distance_errors(stray)
     table = distance_error_table(errors_per_capture)
-    if table is not None:
+    if table is not None and mixing_range_m(captures[0].camera) < REFIT_RANGE_M:
         # the stray fit again on the depth less the distance error just measured: a wiggle whose period
         # is short against the board's depth span (0.31 m at 120 MHz) is no plane and read as stray
-        # light (the demo twin's 3 % in 40 px: 3.82 +- 0.23 % in 35 px, now 2.97 +- 0.13 in 39)
+        # light (the demo twin's 3 % in 40 px: 3.82 +- 0.23 % in 35 px, now 2.97 +- 0.13 in 39). Only
+        # there: at longer wavelengths the plane's terms follow the wiggle, and a table's rows next to
+        # the board's outline, a few mm off, subtracted everywhere cost more (bench.accuracy_optics
+        # draw 17-4, 3.05 % in 10 px: 3.13 +- 0.11 in 10 without the second pass, 3.90 +- 0.31 in 8 with)
         tables = [
             stray_fits(
                 dataclasses.replace(
