@@ -5,6 +5,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cellctl.cli import main
@@ -140,3 +141,29 @@ def test_a_pitch_the_views_do_not_show_is_refused(capsys, tmp_path, fixtures_dir
     )
     assert run_cli(capsys, "reconstruct", str(session), "--pitch", "0.085", "--json", str(tmp_path / "r.json"))[0] == 0
     assert len(json.loads((tmp_path / "r.json").read_text())["grid_points_m"]) == 99  # within 10 %: as before
+
+
+def test_optics_on_a_board_too_far_away_is_one_line(capsys, tmp_path):
+    # a board at 3 m: stray_share 1.46 +- 4.12 was written (rc 0), which camera.json's reader refuses
+    from cellctl.calibration.optics import measure_optics
+    from cellctl.formats import write_capture, write_json
+    from drivers.sim.optics import helios_camera_model
+    from drivers.sim.render import render_capture
+    from drivers.sim.scenes import CHECKERBOARD_A1, scene_by_name
+
+    scene = scene_by_name("checkerboard", background_m=1.0)
+    rng = np.random.default_rng(1)
+    near, far = (
+        render_capture(scene, helios_camera_model(), scene.camera_pose(d, 0.0), name, frames=2, rng=rng)[0]
+        for d, name in ((1.0, "near"), (3.0, "far"))
+    )
+    estimate = measure_optics([far, near], CHECKERBOARD_A1)  # the far one left out, the near one measures
+    assert [record.name for record in estimate.captures] == ["near"]
+    assert 0 <= estimate.stray_share < 0.1 and abs(estimate.captures[0].distance_m - 1.0) < 0.05
+    write_capture(tmp_path / "far", far)
+    write_json(tmp_path / "target.json", {"kind": "checkerboard", "inner_corners": [11, 8], "square_m": 0.065})
+    code, line = run_cli(capsys, "optics", str(tmp_path / "far"), "--json", str(tmp_path / "o.json"))
+    assert code == 2 and not (tmp_path / "o.json").exists()
+    assert line.startswith("cellctl optics: far: the board is 3.0") and line.endswith(
+        " m away, outside the 0.3-2.5 m the optics measurement holds for"
+    )

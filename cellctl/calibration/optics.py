@@ -49,7 +49,7 @@ from scipy.optimize import least_squares
 from scipy.stats import t as student_t
 
 from cellctl.errors import CalibrationError
-from cellctl.formats import DISTANCE_ERROR_KEYS, CameraModel, Capture, TargetSpec
+from cellctl.formats import CAMERA_PHYSICS, DISTANCE_ERROR_KEYS, CameraModel, Capture, TargetSpec
 from cellctl.perception.common import pixels_to_rays
 from cellctl.perception.depth import corrected_depth, halo_shift_m, inverse_cosine_image, mixing_range_m
 from cellctl.perception.lens import edge_spread, halo
@@ -91,6 +91,10 @@ PLANE_EDGE_PX = 6  # ... and at least this far inside the region that is (clear 
 SCATTER_WINDOW_M = 0.1  # distance_error_table's sd: the between-capture scatter pooled this far either side
 SCATTER_MIN = 6  # ... over at least this many captures' deviations
 STANDARD_COVERAGE = 0.8413  # one standard deviation either side of a normal's mean: 68.27 %
+# the board's distance (median depth at its corners) the method holds for: a capture outside is left out
+# (at 3 m its 32 px squares' stray fit read shares of 1.8-19; the fixture's 2.2 m captures measure right)
+BOARD_DISTANCE_M = (0.3, 2.5)
+MAX_STRAY_SHARE = 0.5  # a share camera.json's reader takes is below this (formats.valid_stray_share)
 
 
 @dataclass
@@ -426,10 +430,12 @@ def stray_fits(capture: Capture, grid: NDArray[np.float64]) -> list[StrayFit]:
             normal[1:, 0], normal[1:, 1:] = normal[0, 1:], fixed_normal
             solution = normal_solve(normal, np.concatenate([[im_q @ im_p], im_p @ fixed]))
             share = float(np.clip(solution[0], -0.2, 0.4))
-        chi2 = float(np.sum((im_p - im_q * solution[0] - fixed @ solution[1:]) ** 2))
+        # the share the loop used (clipped), and its residual: an unclipped least-squares share (a board
+        # at 3 m read 19.3) is no share
+        chi2 = float(np.sum((im_p - im_q * share - fixed @ solution[1:]) ** 2))
         freedom = len(im_p) - len(solution)
         variance = np.linalg.pinv(normal)[0, 0] * chi2 / max(freedom, 1)
-        fits.append(StrayFit(float(solution[0]), math.sqrt(max(variance, 0.0)), chi2, freedom))
+        fits.append(StrayFit(share, math.sqrt(max(variance, 0.0)), chi2, freedom))
     return fits
 
 
@@ -625,6 +631,41 @@ def distance_error_table(
     return tuple(table) if len(table) >= 2 else None
 
 
+def board_distance(capture: Capture, grid: NDArray[np.float64]) -> float:
+    """The board's distance (m): the median valid depth at its inner corners inside the image (nan: none)."""
+    corners = np.round(grid.reshape(-1, 2)).astype(int)
+    depth = np.asarray(capture.depth_m, np.float64)
+    height, width = depth.shape  # a grid found with CALIB_CB_LARGER may reach past the image
+    corners = corners[(corners[:, 0] >= 0) & (corners[:, 0] < width) & (corners[:, 1] >= 0)]
+    corners = corners[corners[:, 1] < height]
+    on_board = depth[corners[:, 1], corners[:, 0]]
+    valid = on_board[np.isfinite(on_board) & (on_board > 0)]
+    return float(np.median(valid)) if len(valid) else float("nan")
+
+
+def check_estimate(estimate: OpticsEstimate, camera: CameraModel) -> None:
+    """Raises CalibrationError (one line) where a figure lies outside what camera.json's reader takes
+    (formats.CAMERA_PHYSICS, a stray share in [0, MAX_STRAY_SHARE)): the optics never write what
+    extraction refuses."""
+    low, high, unit = CAMERA_PHYSICS["psf_sigma_px"]
+    checks = [
+        ("psf_sigma_px", estimate.psf_sigma_px, low, high, unit),
+        ("halo_sigma_px", estimate.halo_sigma_px, 2.0, math.hypot(camera.width, camera.height), "px"),
+    ]
+    for key, value, low, high, unit in checks:
+        if not (math.isfinite(value) and low <= value <= high):
+            raise CalibrationError(
+                f"the measured {key} {value:g} lies outside {low:g}-{high:g} {unit.split(' ')[0]}: "
+                "not a lens (check the captures: the board, its distance, the camera.json they carry)"
+            )
+    share, share_sd = estimate.stray_share, estimate.stray_share_sd
+    if not (math.isfinite(share) and share < MAX_STRAY_SHARE and math.isfinite(share_sd)):
+        raise CalibrationError(
+            f"the measured stray_share {share:g} (sd {share_sd:g}) is not a share in [0, {MAX_STRAY_SHARE:g}): "
+            "check the captures (the board, its distance, the camera.json they carry)"
+        )
+
+
 def measure_optics(captures: list[Capture], target: TargetSpec) -> OpticsEstimate:
     """The lens's core blur, stray share and halo width from checkerboard captures (one or more;
     several distances make the halo width better determined). A capture whose board gives no grid of
@@ -655,19 +696,19 @@ def measure_optics(captures: list[Capture], target: TargetSpec) -> OpticsEstimat
                 f"of the board (at least {100 * MIN_VALID_SHARE:.0f} % needed)"
             )
             continue
+        distance = board_distance(capture, grid)
+        if not BOARD_DISTANCE_M[0] <= distance <= BOARD_DISTANCE_M[1]:
+            problems.append(
+                f"{capture.name}: the board is {distance:.2f} m away, outside the {BOARD_DISTANCE_M[0]:g}-"
+                f"{BOARD_DISTANCE_M[1]:g} m the optics measurement holds for"
+            )
+            continue
         used.append(capture)
         sigma = float(np.median(edge_values))
         sigmas.append((sigma, 1.25 * float(np.std(edge_values)) / math.sqrt(len(edge_values))))
         fits = stray_fits(capture, grid)
         tables.append(fits)
         grids.append(grid)
-        corners = np.round(grid.reshape(-1, 2)).astype(int)
-        depth = np.asarray(capture.depth_m, np.float64)
-        height, width = depth.shape  # a grid found with CALIB_CB_LARGER may reach past the image
-        corners = corners[(corners[:, 0] >= 0) & (corners[:, 0] < width) & (corners[:, 1] >= 0)]
-        corners = corners[corners[:, 1] < height]
-        on_board = depth[corners[:, 1], corners[:, 0]]
-        distance = float(np.nanmedian(np.where(on_board > 0, on_board, np.nan)))
         per_capture.append(CaptureOptics(capture.name, distance, len(edge_values), sigma, float("nan")))
     if not used:  # one capture's problem is the command's (several: the first of them)
         raise CalibrationError(problems[0])
@@ -714,7 +755,7 @@ def measure_optics(captures: list[Capture], target: TargetSpec) -> OpticsEstimat
     psf_sd = max(float(np.std(psf_values)) / math.sqrt(n), float(np.sqrt(np.mean([e**2 for _, e in sigmas]) / n)))
     for record, value in zip(per_capture, shares, strict=True):
         record.stray_share = float(value)
-    return OpticsEstimate(
+    estimate = OpticsEstimate(
         float(np.median(psf_values)),
         psf_sd,
         share,
@@ -723,3 +764,5 @@ def measure_optics(captures: list[Capture], target: TargetSpec) -> OpticsEstimat
         per_capture,
         table,
     )
+    check_estimate(estimate, captures[0].camera)
+    return estimate

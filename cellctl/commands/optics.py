@@ -3,7 +3,7 @@
 cellctl optics CAPTURE... [--target FILE] [--json OUT] [--distance-error OUT]
   -> {"psf_sigma_px", "psf_sigma_sd_px", "stray_share", "stray_share_sd", "halo_sigma_px"}
   --distance-error OUT -> {"distance_error": {"distance_m", "error_m", "sd_m"}}
-CAPTURE: capture folders (depth.png, intensity.png, camera.json) of the checkerboard 0.4-1.6 m away,
+CAPTURE: capture folders (depth.png, intensity.png, camera.json) of the checkerboard 0.3-2.5 m away (others left out),
 a wall or anything else some way behind it; several distances pin the halo best. The keys are
 camera.json keys: merged into a capture's camera.json (or the cell config's camera, which the
 capture step writes into every camera.json) they are what extraction uses. psf_sigma_px: the lens
