@@ -167,3 +167,18 @@ def test_optics_on_a_board_too_far_away_is_one_line(capsys, tmp_path):
     assert line.startswith("cellctl optics: far: the board is 3.0") and line.endswith(
         " m away, outside the 0.3-2.5 m the optics measurement holds for"
     )
+
+
+def test_optics_refuses_a_capture_copied_under_another_name(capsys, tmp_path, fixtures_dir):
+    # one capture copied under four names counted four times: every sd halved, rc 0
+    source = fixtures_dir / "checkerboard_captures"
+    shutil.copy(source / "target.json", tmp_path / "target.json")
+    for name in ("c1", "c2", "c3"):
+        shutil.copytree(source / ("01" if name == "c2" else "00"), tmp_path / name)
+    folders = [str(tmp_path / name) for name in ("c1", "c2", "c3")]
+    code, line = run_cli(capsys, "optics", *folders, "--json", str(tmp_path / "o.json"))
+    assert code == 2 and not (tmp_path / "o.json").exists()
+    assert line == (
+        f"cellctl optics: {tmp_path / 'c3' / 'depth.png'}: the same bytes as {tmp_path / 'c1' / 'depth.png'} "
+        "(a copied capture would count twice): give each capture once"
+    )

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -44,8 +45,6 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from cellctl.calibration.optics import measure_optics
     from cellctl.cli import emit_json
     from cellctl.errors import FormatError
@@ -77,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
                 f"{folder / 'camera.json'}: another camera than {folders[0] / 'camera.json'} (serial, image size "
                 "or intrinsics differ): give the captures of one camera"
             )
+    _refuse_copies(folders)  # after the camera check: a copy given another camera.json is named as that
     estimate = measure_optics(captures, target)
     for record in estimate.captures:
         print(
@@ -106,3 +106,24 @@ def run(args: argparse.Namespace) -> int:
         emit_json(table_keys, args.distance_error)
     emit_json(keys, args.json)
     return 0
+
+
+def _refuse_copies(folders: list[Path]) -> None:
+    """A capture copied under another name (the same depth.png bytes) would count twice and shrink every
+    sd: refused, naming both folders (FormatError)."""
+    import hashlib
+
+    from cellctl.errors import FormatError
+
+    seen: dict[str, Path] = {}
+    for folder in folders:
+        depth = folder / "depth.png"
+        if not depth.is_file():
+            continue  # read_capture names it
+        digest = hashlib.sha256(depth.read_bytes()).hexdigest()
+        if digest in seen:
+            raise FormatError(
+                f"{depth}: the same bytes as {seen[digest] / 'depth.png'} (a copied capture would count twice): "
+                "give each capture once"
+            )
+        seen[digest] = folder
