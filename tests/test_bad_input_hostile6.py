@@ -167,6 +167,11 @@ def test_optics_on_a_board_too_far_away_is_one_line(capsys, tmp_path):
     assert line.startswith("cellctl optics: far: the board is 3.0") and line.endswith(
         " m away, outside the 0.3-2.5 m the optics measurement holds for"
     )
+    write_capture(tmp_path / "near", near)  # with a board in range: the far one left out, counted out
+    assert main(["optics", str(tmp_path / "far"), str(tmp_path / "near"), "--json", str(tmp_path / "o.json")]) == 0
+    err = capsys.readouterr().err
+    assert "far: the board is 3.0" in err and "in a halo of" in err and "px (1 captures)" in err
+    assert 0 <= json.loads((tmp_path / "o.json").read_text())["stray_share"] < 0.1
 
 
 def test_optics_refuses_a_capture_copied_under_another_name(capsys, tmp_path, fixtures_dir):

@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"lens blur {keys['psf_sigma_px']:.3f} +- {keys['psf_sigma_sd_px']:.3f} px, stray share "
         f"{100 * keys['stray_share']:.2f} +- {100 * keys['stray_share_sd']:.2f} % in a halo of "
-        f"{keys['halo_sigma_px']:g} px ({len(captures)} captures)",
+        f"{keys['halo_sigma_px']:g} px ({len(estimate.captures)} captures)",
         file=sys.stderr,
     )
     if estimate.distance_error is not None:
