@@ -30,11 +30,14 @@ import argparse
 import json
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:
+    from cellctl.kinematics import KinematicError
 
 Array = NDArray[np.float64]
 
@@ -88,7 +91,7 @@ def recorded_joints(session: Path, step: str) -> dict[str, Array] | None:
 def robot_joints(
     reported: dict[str, Array],
     found: dict[str, tuple[Array, Array | None]],
-    error: Any,
+    error: KinematicError,
     true_mount: Array,
     crossings: Array,
     pitch_m: float,
@@ -118,15 +121,7 @@ def robot_joints(
     return joints
 
 
-def twin_arm_error(seed: int) -> Any:
-    """The arm twin's KinematicError (drivers.robot.sim_controller draws it from the seed)."""
-    from cellctl import kinematics
-    from drivers.robot.sim_controller import KINEMATIC_SIGMA
-
-    return kinematics.KinematicError.draw(np.random.default_rng([seed, 4600]), *KINEMATIC_SIGMA)
-
-
-def true_flanges(joints: dict[str, Array], error: Any) -> dict[str, Array]:
+def true_flanges(joints: dict[str, Array], error: KinematicError) -> dict[str, Array]:
     """Where the arm's flange physically was: error.true_flange at each capture's joints."""
     return {name: np.asarray(error.true_flange(q), float) for name, q in joints.items()}
 
@@ -304,6 +299,7 @@ def main() -> None:
     from cellctl.cell.simcell import SimScene, true_camera_in_tcp
     from cellctl.geometry import apply_transform, invert_transform, transform_difference
     from cellctl.reconstruction.georeference import read_camera_mount
+    from drivers.robot.sim_controller import arm_error
 
     sessions = sorted(args.demo_out.glob("sessions/*-scan-and-plan"))
     if not sessions or not (args.demo_out / "scene.yaml").is_file():
@@ -317,7 +313,7 @@ def main() -> None:
     true_mount = np.asarray(true_camera_in_tcp(camera), float)
     found = extracted(session, args.step, config, args.cache)
     reported = reported_flanges(session, args.step)
-    error = twin_arm_error(config.sim.seed)
+    error = arm_error(config.sim.seed)
     base, flange, rest = error.frame_parts()
     recorded = recorded_joints(session, args.step)
     joints = recorded or robot_joints(reported, found, error, true_mount, crossings, config.mesh.pitch_m)

@@ -26,11 +26,14 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cellctl.errors import CellctlError
+
+if TYPE_CHECKING:
+    from cellctl.kinematics import KinematicError
 
 log = logging.getLogger(__name__)
 
@@ -325,7 +328,9 @@ def _calibration_error(running: RunningCell) -> dict[str, float]:
     return figures
 
 
-def score(folder: Path, record: dict[str, Any], scene: Any, started: float, arm: Any = None) -> dict[str, Any]:
+def score(
+    folder: Path, record: dict[str, Any], scene: Any, started: float, arm: KinematicError | None = None
+) -> dict[str, Any]:
     """The scan-and-plan session's figures, the fused grid points against the scene's truth; with the
     arm twin's kinematics.KinematicError (arm) also against the truth in the controller's base frame
     (rmse_controller_frame_mm): the world's moved by the arm's shoulder height and joint-1 offset

@@ -164,6 +164,11 @@ class Segment:
         return value
 
 
+def arm_error(seed: int, sigma: tuple[float, float] = KINEMATIC_SIGMA) -> kinematics.KinematicError:
+    """The arm twin's fixed kinematic error for a seed (its own random stream, apart from the pose noise)."""
+    return kinematics.KinematicError.draw(np.random.default_rng([seed, 4600]), *sigma)
+
+
 class SimController:
     """The motion state of the simulated robot; thread-safe."""
 
@@ -178,7 +183,7 @@ class SimController:
     ) -> None:
         self.time_scale = float(time_scale)
         # its own stream: the same seed gives the same pose noise with or without a kinematic error
-        self.kinematic_error = kinematics.KinematicError.draw(np.random.default_rng([seed, 4600]), *kinematic_sigma)
+        self.kinematic_error = arm_error(seed, kinematic_sigma)
         self.noise_mm = float(noise_mm)
         self._rng = np.random.default_rng(seed)
         self._lock = threading.RLock()
